@@ -1,0 +1,1 @@
+"""The ``kresl`` command line (Typer)."""

@@ -1,0 +1,217 @@
+"""Typed configuration with the paper's defaults (../shared/SPEC.md).
+
+One dataclass per concern. Every run writes its configuration next to its outputs with
+:func:`save_config` and any result can be reproduced by reading it back with :func:`load_config`.
+Files are JSON; unknown keys are refused so a typo never silently falls back to a default.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TypeVar
+
+LEG_NAMES = ("FR", "FL", "RR", "RL")
+"""Leg order used everywhere (joints, feet, gait phases)."""
+
+JOINT_NAMES = tuple(f"{leg}_{part}_joint" for leg in LEG_NAMES for part in ("hip", "thigh", "calf"))
+"""The 12 actuated joints in model order."""
+
+NUM_LEGS = 4
+NUM_JOINTS = 12
+
+STAND_Q = (0.0, 0.9, -1.8)
+"""Nominal standing joint angles of one leg (abduction, hip, knee) [rad]."""
+
+
+@dataclass
+class PDConfig:
+    """Joint PD at 1 kHz: ``tau = Kp (q* - q) - Kd qd`` clamped to the motor limit (SPEC)."""
+
+    kp: tuple[float, float, float] = (100.0, 100.0, 100.0)
+    """Proportional gains for (abductor, hip, knee) [N m / rad]."""
+    kd: tuple[float, float, float] = (1.0, 2.0, 2.0)
+    """Derivative gains for (abductor, hip, knee) [N m s / rad]."""
+    torque_limit: float = 33.5
+    """Motor torque limit [N m]."""
+
+
+@dataclass
+class GaitParams:
+    """One row of the paper's gait table."""
+
+    theta: tuple[float, float, float, float]
+    """Initial phases of FR, FL, RR, RL."""
+    t_stance: float
+    """Stance duration [s]."""
+    r_swing: float
+    """Swing ratio of the step cycle."""
+
+    @property
+    def t_swing(self) -> float:
+        return self.t_stance / (1.0 - self.r_swing) * self.r_swing
+
+    @property
+    def t_step(self) -> float:
+        return self.t_stance + self.t_swing
+
+
+GAITS: dict[str, GaitParams] = {
+    "walk": GaitParams(theta=(0.0, 0.5, 0.75, 0.25), t_stance=0.3, r_swing=0.25),
+    "trot": GaitParams(theta=(0.9, 0.4, 0.4, 0.9), t_stance=0.3, r_swing=0.4),
+    "bound": GaitParams(theta=(0.4, 0.4, 0.9, 0.9), t_stance=0.1, r_swing=0.3),
+}
+"""The paper's gait table (walk, trot, bound)."""
+
+
+def gait(name: str, t_stance: float | None = None, r_swing: float | None = None) -> GaitParams:
+    """Look up a gait by name, optionally overriding its stance duration or swing ratio."""
+    if name not in GAITS:
+        raise ValueError(f"unknown gait {name!r}; choose one of {', '.join(GAITS)}")
+    g = GAITS[name]
+    return GaitParams(
+        theta=g.theta,
+        t_stance=g.t_stance if t_stance is None else float(t_stance),
+        r_swing=g.r_swing if r_swing is None else float(r_swing),
+    )
+
+
+@dataclass
+class CommandConfig:
+    """Command generator chasing a target (SPEC)."""
+
+    rate_hz: float = 20.0
+    """Command update frequency [Hz]."""
+    max_delta: float = 0.005
+    """Largest change of each command component per update."""
+    vx_max: float = 0.5
+    """|vx| clamp [m/s]."""
+    vy_max: float = 0.2
+    """|vy| clamp [m/s]."""
+    yaw_rate_max: float = math.pi / 4.0
+    """|yaw rate| clamp [rad/s]."""
+    d_min: float = 0.5
+    """Planar distance at which a target counts as reached [m]."""
+
+
+@dataclass
+class LPFConfig:
+    """Low-pass filter on the residual only: ``r_lpf = alpha r + (1 - alpha) r_lpf_prev``."""
+
+    alpha: float = 0.1
+
+
+@dataclass
+class PushConfig:
+    """Horizontal pushes at a random trunk point (SPEC training distribution)."""
+
+    interval: tuple[float, float] = (5.0, 8.0)
+    """Time between pushes, uniform [s]."""
+    force: tuple[float, float] = (100.0, 350.0)
+    """Force magnitude, uniform [N]."""
+    duration: float = 0.3
+    """Push duration [s]."""
+    enabled: bool = False
+
+
+@dataclass
+class SimConfig:
+    """The batched world: N A1s, each in its own Newton world, on SolverMuJoCo (MuJoCo-Warp)."""
+
+    num_envs: int = 16
+    device: str = "cpu"
+    physics_dt: float = 0.001
+    """Physics and PD step [s] (1 kHz)."""
+    substeps: int = 5
+    """Physics steps per control step (200 Hz control)."""
+    init_height: float = 0.30
+    """Trunk height at reset [m]; the robot settles from there onto its feet."""
+    solver_iterations: int = 20
+    ls_iterations: int = 10
+    nconmax: int | None = None
+    """MuJoCo-Warp contacts per world; None lets Newton size it."""
+    njmax: int | None = None
+    """MuJoCo-Warp constraint rows per world; None lets Newton size it."""
+    foot_friction: float = 0.8
+    gravity: float = -9.81
+    """Gravity along world z [m/s^2]."""
+    use_graph: bool = True
+    """Capture the control step as one graph (CUDA graph on GPU, Warp's CPU capture on CPU)."""
+    seed: int = 0
+
+    @property
+    def control_dt(self) -> float:
+        return self.physics_dt * self.substeps
+
+
+@dataclass
+class RunConfig:
+    """Everything a run needs; written next to every run's outputs."""
+
+    sim: SimConfig = field(default_factory=SimConfig)
+    pd: PDConfig = field(default_factory=PDConfig)
+    command: CommandConfig = field(default_factory=CommandConfig)
+    lpf: LPFConfig = field(default_factory=LPFConfig)
+    push: PushConfig = field(default_factory=PushConfig)
+    gait: str = "trot"
+
+
+T = TypeVar("T")
+
+
+def to_dict(cfg: Any) -> dict:
+    """Dataclass (nested) -> plain dict, tuples as lists."""
+    return json.loads(json.dumps(dataclasses.asdict(cfg)))
+
+
+def from_dict(cls: type[T], data: dict) -> T:
+    """Plain dict -> dataclass ``cls`` (all fields defaulted); nested dataclasses rebuilt,
+    tuples restored, unknown keys refused."""
+    if not isinstance(data, dict):
+        raise ValueError(f"{cls.__name__}: expected a mapping, got {type(data).__name__}")
+    known = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = set(data) - set(known)
+    if unknown:
+        raise ValueError(f"{cls.__name__}: unknown keys {sorted(unknown)}")
+    defaults = cls()
+    kwargs = {}
+    for name, value in data.items():
+        default = getattr(defaults, name)
+        if dataclasses.is_dataclass(default):
+            kwargs[name] = from_dict(type(default), value)
+        elif isinstance(default, tuple) and isinstance(value, list):
+            kwargs[name] = tuple(value)
+        else:
+            kwargs[name] = value
+    return cls(**kwargs)
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` to ``path`` through a temp file in the same folder, then rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def save_config(cfg: Any, path: str | os.PathLike) -> None:
+    """Write a config dataclass as JSON (atomically)."""
+    atomic_write_text(path, json.dumps(to_dict(cfg), indent=2) + "\n")
+
+
+def load_config(cls: type[T], path: str | os.PathLike) -> T:
+    """Read a config dataclass written by :func:`save_config`."""
+    with open(path) as f:
+        return from_dict(cls, json.load(f))

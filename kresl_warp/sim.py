@@ -1,0 +1,545 @@
+"""The batched world: N Unitree A1s, each in its own Newton world, stepped by SolverMuJoCo.
+
+One control step (200 Hz) = the registered control hooks (command generator, gait, controller,
+IK ...), then ``substeps`` x (PD + push + physics at 1 kHz), then contact and blow-up checks.
+The whole control step is captured once as a graph (CUDA graph on GPU, Warp's CPU capture on
+CPU) and replayed; nothing in it syncs with the host or loops over envs in Python.
+
+Success criteria (tests/test_sim.py): 16 envs stand 5 s under PD with the trunk within 1 cm of
+its settled height; a 300 N push for 0.3 s changes momentum by 90 N s.
+
+Runs: ``kresl bench --device cpu --envs 16``
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+from kresl_warp.config import NUM_JOINTS, PDConfig, PushConfig, SimConfig, STAND_Q, LEG_NAMES
+from kresl_warp.kernels.pd import pd_kernel
+from kresl_warp.kernels.push import apply_push_kernel, push_schedule_kernel, start_push_kernel
+
+ASSET = Path(__file__).parent / "assets" / "a1.xml"
+"""The A1 MJCF written from the published numbers."""
+
+TRUNK_HALF = (0.1335, 0.097, 0.057)
+"""Half extents of the trunk collision box [m] (a1.xml)."""
+
+MAX_BASE_SPEED = 50.0
+"""Linear base speed [m/s] above which an env counts as blown up."""
+
+# geom roles for contact classification
+_ROLE_NONE = -1
+_ROLE_BODY = 4  # trunk, thigh or calf touching something: a fall indicator
+
+
+@wp.kernel
+def _reset_kernel(
+    mask: wp.array[wp.int32],
+    default_q: wp.array2d[float],
+    pos: wp.array[wp.vec3],
+    yaw: wp.array[float],
+    q_start: wp.array[wp.int32],
+    qd_start: wp.array[wp.int32],
+    world_q_start: wp.array[wp.int32],
+    world_qd_start: wp.array[wp.int32],
+    stand_q: wp.array[float],
+    joint_q: wp.array[float],
+    joint_qd: wp.array[float],
+    q_target: wp.array2d[float],
+    tau_ff: wp.array2d[float],
+    push_remaining: wp.array[float],
+    qacc_warmstart: wp.array2d[float],
+):
+    """dim num_envs: put masked envs back to the default pose at ``pos`` with heading ``yaw``."""
+    e = wp.tid()
+    if mask[e] == 0:
+        return
+    q0 = world_q_start[e]
+    nq = world_q_start[e + 1] - q0
+    for i in range(nq):
+        joint_q[q0 + i] = default_q[e, i]
+    v0 = world_qd_start[e]
+    nv = world_qd_start[e + 1] - v0
+    for i in range(nv):
+        joint_qd[v0 + i] = 0.0
+    for i in range(qacc_warmstart.shape[1]):
+        qacc_warmstart[e, i] = 0.0
+    r = q_start[e]
+    p = pos[e]
+    joint_q[r + 0] = p[0]
+    joint_q[r + 1] = p[1]
+    joint_q[r + 2] = p[2]
+    quat = wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), yaw[e])
+    joint_q[r + 3] = quat[0]
+    joint_q[r + 4] = quat[1]
+    joint_q[r + 5] = quat[2]
+    joint_q[r + 6] = quat[3]
+    for j in range(12):
+        joint_q[r + 7 + j] = stand_q[j]
+        q_target[e, j] = stand_q[j]
+        tau_ff[e, j] = 0.0
+    push_remaining[e] = 0.0
+
+
+@wp.kernel
+def _zero_contacts_kernel(foot_contact: wp.array2d[wp.int32], body_contact: wp.array[wp.int32]):
+    e = wp.tid()
+    for i in range(4):
+        foot_contact[e, i] = 0
+    body_contact[e] = 0
+
+
+@wp.kernel
+def _contacts_kernel(
+    nacon: wp.array[int],
+    geom: wp.array[wp.vec2i],
+    dist: wp.array[float],
+    worldid: wp.array[int],
+    geom_role: wp.array[wp.int32],
+    threshold: float,
+    foot_contact: wp.array2d[wp.int32],
+    body_contact: wp.array[wp.int32],
+):
+    """dim naconmax: classify MuJoCo-Warp contacts into foot contacts and body (fall) contacts."""
+    c = wp.tid()
+    if c >= nacon[0]:
+        return
+    if dist[c] > threshold:
+        return
+    w = worldid[c]
+    g = geom[c]
+    for k in range(2):
+        gi = g[k]
+        if gi >= 0:
+            role = geom_role[gi]
+            if role >= 0 and role < 4:
+                foot_contact[w, role] = 1
+            elif role == 4:
+                body_contact[w] = 1
+
+
+@wp.kernel
+def _blowup_kernel(
+    joint_q: wp.array[float],
+    joint_qd: wp.array[float],
+    q_start: wp.array[wp.int32],
+    qd_start: wp.array[wp.int32],
+    overflow: wp.array[wp.int32],
+    max_speed: float,
+    min_height: float,
+    blown: wp.array[wp.int32],
+    blowup_count: wp.array[wp.int32],
+):
+    """dim num_envs: flag envs with NaN/inf state, runaway base speed, a fall through the ground
+    or a contact/constraint buffer overflow; counts them per env."""
+    e = wp.tid()
+    bad = int(0)
+    r = q_start[e]
+    for i in range(19):
+        x = joint_q[r + i]
+        if not wp.isfinite(x):
+            bad = 1
+    v = qd_start[e]
+    for i in range(18):
+        x = joint_qd[v + i]
+        if not wp.isfinite(x):
+            bad = 1
+    if bad == 0:
+        lin = wp.vec3(joint_qd[v], joint_qd[v + 1], joint_qd[v + 2])
+        if wp.length(lin) > max_speed:
+            bad = 1
+        if joint_q[r + 2] < min_height:
+            bad = 1
+    if overflow[e] != 0:
+        bad = 1
+    blown[e] = bad
+    if bad != 0:
+        blowup_count[e] = blowup_count[e] + 1
+
+
+class World:
+    """N A1s, each in its own Newton world, on a terrain (default: flat ground plane).
+
+    Attributes are Warp arrays on ``cfg.device`` with leading dimension ``num_envs``; the
+    ``torch`` views returned by :meth:`views` alias them (zero copy).
+    """
+
+    def __init__(
+        self,
+        cfg: SimConfig | None = None,
+        pd: PDConfig | None = None,
+        push: PushConfig | None = None,
+        terrain=None,
+    ):
+        import newton
+
+        self.cfg = cfg = cfg or SimConfig()
+        self.pd = pd or PDConfig()
+        self.push_cfg = push or PushConfig()
+        self.terrain = terrain
+        if cfg.num_envs <= 0:
+            raise ValueError(f"num_envs must be > 0, got {cfg.num_envs}")
+        self.num_envs = n = cfg.num_envs
+        self.device = wp.get_device(cfg.device)
+        self.dt = cfg.physics_dt
+        self.substeps = cfg.substeps
+
+        # --- one env's template: the robot (+ the terrain's moving parts)
+        robot = newton.ModelBuilder(gravity=(0.0, 0.0, cfg.gravity))
+        newton.solvers.SolverMuJoCo.register_custom_attributes(robot)
+        robot.add_mjcf(str(ASSET), enable_self_collisions=False, parse_visuals=False)
+        stand = np.tile(np.asarray(STAND_Q, dtype=np.float32), 4)
+        robot.joint_q[:3] = [0.0, 0.0, cfg.init_height]
+        robot.joint_q[3:7] = [0.0, 0.0, 0.0, 1.0]
+        robot.joint_q[7:19] = stand.tolist()
+        for i, label in enumerate(robot.shape_label):
+            if label.endswith("_foot_geom"):
+                robot.shape_material_mu[i] = cfg.foot_friction
+        if terrain is not None:
+            terrain.add_bodies(robot)
+        self._robot_template = robot
+
+        builder = newton.ModelBuilder(gravity=(0.0, 0.0, cfg.gravity))
+        builder.replicate(robot, n)
+        if terrain is None:
+            builder.add_ground_plane()
+        else:
+            terrain.add_static(builder)
+        self.model = model = builder.finalize(device=self.device)
+
+        solver_kw = dict(
+            solver="newton",
+            iterations=cfg.solver_iterations,
+            ls_iterations=cfg.ls_iterations,
+            cone="pyramidal",
+        )
+        if cfg.nconmax is not None:
+            solver_kw["nconmax"] = cfg.nconmax
+        if cfg.njmax is not None:
+            solver_kw["njmax"] = cfg.njmax
+        self.solver = newton.solvers.SolverMuJoCo(model, **solver_kw)
+        self.observables = self.solver.observables(["overflow"])
+
+        self.state_0 = model.state()
+        self.state_1 = model.state()
+        self.control = model.control()
+        newton.eval_fk(model, model.joint_q, model.joint_qd, self.state_0)
+
+        self._index_model()
+        self._allocate(stand)
+        self.control_hooks: list[Callable[[], None]] = []
+        """Per-control-step launches run before the substeps (controllers); see :meth:`step`."""
+        self._graph = None
+        self._graph_key = None
+        self._warm = False
+        self.steps = 0
+
+    # ------------------------------------------------------------------ layout
+    def _index_model(self) -> None:
+        m, n = self.model, self.num_envs
+        labels = list(m.joint_label)
+        free = [i for i, lbl in enumerate(labels) if lbl.endswith("floating_base")]
+        if len(free) != n:
+            raise RuntimeError(f"expected {n} robot free joints, found {len(free)}")
+        jq = m.joint_q_start.numpy()
+        jqd = m.joint_qd_start.numpy()
+        jworld = m.joint_world.numpy()
+        self.q_start = wp.array(jq[free].astype(np.int32), dtype=wp.int32, device=self.device)
+        self.qd_start = wp.array(jqd[free].astype(np.int32), dtype=wp.int32, device=self.device)
+        # coordinate ranges of each world (robot + moving terrain parts)
+        wq = np.zeros(n + 1, dtype=np.int32)
+        wqd = np.zeros(n + 1, dtype=np.int32)
+        for w in range(n):
+            js = np.nonzero(jworld == w)[0]
+            wq[w], wqd[w] = jq[js[0]], jqd[js[0]]
+            wq[w + 1], wqd[w + 1] = jq[js[-1] + 1], jqd[js[-1] + 1]
+        self.nq_world = int(wq[1] - wq[0])
+        self.nqd_world = int(wqd[1] - wqd[0])
+        self.world_q_start = wp.array(wq, dtype=wp.int32, device=self.device)
+        self.world_qd_start = wp.array(wqd, dtype=wp.int32, device=self.device)
+        q0 = m.joint_q.numpy()
+        self.default_q = wp.array(
+            np.stack([q0[wq[w] : wq[w + 1]] for w in range(n)]).astype(np.float32), dtype=float, device=self.device
+        )
+        blabels = list(m.body_label)
+        trunk = [i for i, lbl in enumerate(blabels) if lbl.endswith("/trunk")]
+        self.trunk_body = wp.array(np.asarray(trunk, dtype=np.int32), dtype=wp.int32, device=self.device)
+        self.bodies_per_env = len(blabels) // n if m.body_count % n == 0 else None
+
+        # MuJoCo geom -> role (foot 0..3, robot body 4, other -1); identical for all worlds
+        g2s = self.solver.mjc_geom_to_newton_shape.numpy()[0]
+        slabels = list(m.shape_label)
+        roles = np.full(len(g2s), _ROLE_NONE, dtype=np.int32)
+        for g, s in enumerate(g2s):
+            if s < 0:
+                continue
+            name = slabels[s].rsplit("/", 1)[-1]
+            for k, leg in enumerate(LEG_NAMES):
+                if name == f"{leg}_foot_geom":
+                    roles[g] = k
+            if name == "trunk_box" or name.endswith("_thigh_geom") or name.endswith("_calf_geom"):
+                roles[g] = _ROLE_BODY
+        if (roles >= 0).sum() != 4 + 9:
+            raise RuntimeError("could not find the A1's foot and body geoms in the MuJoCo model")
+        self.geom_role = wp.array(roles, dtype=wp.int32, device=self.device)
+
+    def _allocate(self, stand: np.ndarray) -> None:
+        n, d = self.num_envs, self.device
+        self.stand_q = wp.array(stand, dtype=float, device=d)
+        self.q_target = wp.array(np.tile(stand, (n, 1)), dtype=float, device=d)
+        """PD joint targets q*, shape (num_envs, 12)."""
+        self.kp_scale = wp.ones((n, NUM_JOINTS), dtype=float, device=d)
+        """Per-joint scale of Kp (1 = SPEC gain), shape (num_envs, 12)."""
+        self.kd_scale = wp.ones((n, NUM_JOINTS), dtype=float, device=d)
+        """Per-joint scale of Kd (1 = SPEC gain), shape (num_envs, 12)."""
+        self.tau_ff = wp.zeros((n, NUM_JOINTS), dtype=float, device=d)
+        """Feed-forward joint torques added before the clamp [N m], shape (num_envs, 12)."""
+        self.tau = wp.zeros((n, NUM_JOINTS), dtype=float, device=d)
+        """Applied (clamped) joint torques of the last substep, shape (num_envs, 12)."""
+        self.foot_contact = wp.zeros((n, 4), dtype=wp.int32, device=d)
+        """Foot i touches something at the end of the control step, shape (num_envs, 4)."""
+        self.body_contact = wp.zeros(n, dtype=wp.int32, device=d)
+        """Trunk, thigh or calf touches something (a fall indicator), shape (num_envs,)."""
+        self.blown_up = wp.zeros(n, dtype=wp.int32, device=d)
+        """Env blew up during the last control step and was reset, shape (num_envs,)."""
+        self.blowup_count = wp.zeros(n, dtype=wp.int32, device=d)
+        """Blow-ups per env since construction, shape (num_envs,)."""
+        self.push_force = wp.zeros(n, dtype=wp.vec3, device=d)
+        self.push_point = wp.zeros(n, dtype=wp.vec3, device=d)
+        self.push_remaining = wp.zeros(n, dtype=float, device=d)
+        self.push_enabled = wp.full(n, 1 if self.push_cfg.enabled else 0, dtype=wp.int32, device=d)
+        rng = np.random.default_rng(self.cfg.seed)
+        lo, hi = self.push_cfg.interval
+        self.next_push = wp.array(rng.uniform(lo, hi, n).astype(np.float32), dtype=float, device=d)
+        self.push_counter = wp.zeros(n, dtype=wp.int32, device=d)
+        self.reset_pos = wp.zeros(n, dtype=wp.vec3, device=d)
+        """Start position used by :meth:`reset` (trunk origin, world frame), shape (num_envs,)."""
+        self.reset_yaw = wp.zeros(n, dtype=float, device=d)
+        """Start heading used by :meth:`reset` [rad], shape (num_envs,)."""
+        origins = np.zeros((n, 3), dtype=np.float32)
+        origins[:, 2] = self.cfg.init_height
+        self.reset_pos.assign(origins)
+        self._all = wp.ones(n, dtype=wp.int32, device=d)
+        self.mjw_data = self.solver.mjw_data
+
+    # ------------------------------------------------------------------ stepping
+    def _substep(self, s_in, s_out) -> None:
+        n = self.num_envs
+        pd = self.pd
+        wp.launch(
+            pd_kernel,
+            dim=(n, NUM_JOINTS),
+            inputs=[
+                s_in.joint_q, s_in.joint_qd, self.q_start, self.qd_start, self.q_target,
+                self.kp_scale, self.kd_scale, self.tau_ff,
+                wp.vec3(*pd.kp), wp.vec3(*pd.kd), float(pd.torque_limit),
+            ],
+            outputs=[self.control.joint_f, self.tau],
+            device=self.device,
+        )
+        wp.launch(
+            apply_push_kernel,
+            dim=n,
+            inputs=[self.push_force, self.push_point, self.push_remaining, self.trunk_body,
+                    s_in.body_q, self.model.body_com, self.dt],
+            outputs=[s_in.body_f],
+            device=self.device,
+        )
+        self.solver.step(s_in, s_out, self.control, None, self.dt, observables=self.observables)
+
+    def _physics(self) -> None:
+        """``substeps`` x (PD + push + physics); leaves the result in ``state_0``."""
+        s0, s1 = self.state_0, self.state_1
+        for _ in range(self.substeps):
+            self._substep(s0, s1)
+            s0, s1 = s1, s0
+        if s0 is not self.state_0:
+            self.state_0.assign(s0)
+
+    def _post(self) -> None:
+        n, d = self.num_envs, self.device
+        data = self.mjw_data
+        wp.launch(_zero_contacts_kernel, dim=n, outputs=[self.foot_contact, self.body_contact], device=d)
+        wp.launch(
+            _contacts_kernel,
+            dim=data.contact.dist.shape[0],
+            inputs=[data.nacon, data.contact.geom, data.contact.dist, data.contact.worldid, self.geom_role, 2e-3],
+            outputs=[self.foot_contact, self.body_contact],
+            device=d,
+        )
+        wp.launch(
+            _blowup_kernel,
+            dim=n,
+            inputs=[self.state_0.joint_q, self.state_0.joint_qd, self.q_start, self.qd_start,
+                    self.observables.overflow, MAX_BASE_SPEED, -1.0],
+            outputs=[self.blown_up, self.blowup_count],
+            device=d,
+        )
+        self._reset_launch(self.blown_up)
+
+    def _push_schedule(self) -> None:
+        c = self.push_cfg
+        wp.launch(
+            push_schedule_kernel,
+            dim=self.num_envs,
+            inputs=[int(self.cfg.seed), self.push_enabled, self.cfg.control_dt, float(c.interval[0]),
+                    float(c.interval[1]), float(c.force[0]), float(c.force[1]), float(c.duration),
+                    wp.vec3(0.0), wp.vec3(*TRUNK_HALF), self.trunk_body, self.state_0.body_q],
+            outputs=[self.next_push, self.push_counter, self.push_force, self.push_point, self.push_remaining],
+            device=self.device,
+        )
+
+    def _control_step(self) -> None:
+        for hook in self.control_hooks:
+            hook()
+        if self.push_cfg.enabled:
+            self._push_schedule()
+        self._physics()
+        self._post()
+
+    def step(self) -> None:
+        """Advance one control step (``substeps`` physics steps). Replays the captured graph."""
+        if not self.cfg.use_graph:
+            self._control_step()
+        else:
+            key = (tuple(id(h) for h in self.control_hooks), self.push_cfg.enabled)
+            if self._graph is None or self._graph_key != key:
+                self.capture()
+            wp.capture_launch(self._graph)
+        self.steps += 1
+
+    def physics_step(self) -> None:
+        """Bare physics: ``substeps`` solver steps with the current ``joint_f`` (benchmarks)."""
+        s0, s1 = self.state_0, self.state_1
+        for _ in range(self.substeps):
+            self.solver.step(s0, s1, self.control, None, self.dt, observables=self.observables)
+            s0, s1 = s1, s0
+        if s0 is not self.state_0:
+            self.state_0.assign(s0)
+
+    def capture(self) -> None:
+        """Capture the control step as one graph. The first plain step compiles the kernels and
+        sizes MuJoCo-Warp's lazy buffers; the state is restored afterwards."""
+        saved = (self.model.state(), wp.clone(self.q_target), wp.clone(self.push_remaining))
+        saved[0].assign(self.state_0)
+        self._control_step()
+        self.state_0.assign(saved[0])
+        wp.copy(self.q_target, saved[1])
+        wp.copy(self.push_remaining, saved[2])
+        with wp.ScopedCapture(device=self.device, force_module_load=False) as cap:
+            self._control_step()
+        self._graph = cap.graph
+        self._graph_key = (tuple(id(h) for h in self.control_hooks), self.push_cfg.enabled)
+
+    # ------------------------------------------------------------------ resets and pushes
+    def _reset_launch(self, mask) -> None:
+        wp.launch(
+            _reset_kernel,
+            dim=self.num_envs,
+            inputs=[mask, self.default_q, self.reset_pos, self.reset_yaw, self.q_start, self.qd_start,
+                    self.world_q_start, self.world_qd_start, self.stand_q],
+            outputs=[self.state_0.joint_q, self.state_0.joint_qd, self.q_target, self.tau_ff, self.push_remaining,
+                     self.mjw_data.qacc_warmstart],
+            device=self.device,
+        )
+
+    def reset(self, mask=None) -> None:
+        """Reset the envs where ``mask != 0`` (all if None) to the stand pose at ``reset_pos`` /
+        ``reset_yaw``. ``mask``: Warp int32 array or torch tensor of shape (num_envs,), on device."""
+        import newton
+
+        if mask is None:
+            mask = self._all
+        elif not isinstance(mask, wp.array):
+            mask = wp.from_torch(mask.to(dtype=_torch().int32).contiguous())
+        self._reset_launch(mask)
+        newton.eval_fk(self.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0)
+
+    def set_start(self, pos: np.ndarray, yaw: np.ndarray | None = None) -> None:
+        """Set per-env start positions (num_envs, 3) [m] (trunk origin) and headings (num_envs,)."""
+        pos = np.asarray(pos, dtype=np.float32)
+        if pos.shape != (self.num_envs, 3):
+            raise ValueError(f"start positions must have shape ({self.num_envs}, 3), got {pos.shape}")
+        self.reset_pos.assign(pos)
+        if yaw is not None:
+            yaw = np.asarray(yaw, dtype=np.float32)
+            if yaw.shape != (self.num_envs,):
+                raise ValueError(f"start yaw must have shape ({self.num_envs},), got {yaw.shape}")
+            self.reset_yaw.assign(yaw)
+
+    def push(self, force: np.ndarray, point: np.ndarray | None = None, duration: float = 0.3, mask=None) -> None:
+        """Start a push on the masked envs: world-frame ``force`` (num_envs, 3) [N] applied at
+        trunk-frame ``point`` (num_envs, 3) [m] (default: the trunk origin) for ``duration`` s."""
+        n = self.num_envs
+        force = np.asarray(force, dtype=np.float32).reshape(n, 3)
+        point = np.zeros((n, 3), np.float32) if point is None else np.asarray(point, np.float32).reshape(n, 3)
+        f = wp.array(force, dtype=wp.vec3, device=self.device)
+        p = wp.array(point, dtype=wp.vec3, device=self.device)
+        wp.launch(
+            start_push_kernel,
+            dim=n,
+            inputs=[self._all if mask is None else mask, f, p, float(duration)],
+            outputs=[self.push_force, self.push_point, self.push_remaining],
+            device=self.device,
+        )
+
+    # ------------------------------------------------------------------ views
+    def views(self) -> dict:
+        """Zero-copy torch views of the state and commands (valid for the World's lifetime).
+
+        Keys and shapes: ``root_pos`` (N,3) trunk origin, world; ``root_quat`` (N,4) xyzw;
+        ``root_linvel`` (N,3) trunk COM velocity, world; ``root_angvel`` (N,3) world;
+        ``q``, ``qd`` (N,12); ``q_target``, ``tau``, ``tau_ff``, ``kp_scale``, ``kd_scale`` (N,12); ``foot_contact`` (N,4);
+        ``body_contact``, ``blown_up``, ``blowup_count`` (N,).
+        """
+        t = _torch()
+        n = self.num_envs
+        jq = wp.to_torch(self.state_0.joint_q).view(n, self.nq_world)
+        jqd = wp.to_torch(self.state_0.joint_qd).view(n, self.nqd_world)
+        return {
+            "root_pos": jq[:, 0:3],
+            "root_quat": jq[:, 3:7],
+            "q": jq[:, 7:19],
+            "root_linvel": jqd[:, 0:3],
+            "root_angvel": jqd[:, 3:6],
+            "qd": jqd[:, 6:18],
+            "q_target": wp.to_torch(self.q_target),
+            "tau_ff": wp.to_torch(self.tau_ff),
+            "kp_scale": wp.to_torch(self.kp_scale),
+            "kd_scale": wp.to_torch(self.kd_scale),
+            "tau": wp.to_torch(self.tau),
+            "foot_contact": wp.to_torch(self.foot_contact),
+            "body_contact": wp.to_torch(self.body_contact),
+            "blown_up": wp.to_torch(self.blown_up),
+            "blowup_count": wp.to_torch(self.blowup_count),
+        } if t is not None else {}
+
+    def numpy_state(self) -> dict:
+        """Host copies (for tests and logging, not for the hot path): root pose/velocities, q, qd."""
+        n = self.num_envs
+        jq = self.state_0.joint_q.numpy().reshape(n, self.nq_world)
+        jqd = self.state_0.joint_qd.numpy().reshape(n, self.nqd_world)
+        return {
+            "root_pos": jq[:, 0:3], "root_quat": jq[:, 3:7], "q": jq[:, 7:19],
+            "root_linvel": jqd[:, 0:3], "root_angvel": jqd[:, 3:6], "qd": jqd[:, 6:18],
+        }
+
+    @property
+    def total_mass(self) -> float:
+        """Mass of one robot [kg] (all bodies below the trunk in the template)."""
+        t = self._robot_template
+        return float(sum(m for m, lbl in zip(t.body_mass, t.body_label) if "/trunk" in lbl))
+
+
+def _torch():
+    try:
+        import torch
+
+        return torch
+    except ImportError:  # pragma: no cover
+        return None

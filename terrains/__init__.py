@@ -1,0 +1,1 @@
+"""Terrain builders (trimesh) and what the simulator adds for each."""
