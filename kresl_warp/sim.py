@@ -326,6 +326,17 @@ class World:
         self.reset_pos.assign(origins)
         self._all = wp.ones(n, dtype=wp.int32, device=d)
         self.mjw_data = self.solver.mjw_data
+        # zero-copy strided Warp views of state_0 (state_0 is never replaced, only assigned)
+        jq, jqd = self.state_0.joint_q, self.state_0.joint_qd
+        q_row, qd_row = self.nq_world * 4, self.nqd_world * 4
+        self.root_tf = _view(jq, wp.transform, (n,), (q_row,), 0)
+        """Trunk pose [p, q_xyzw] per env as a (num_envs,) transform view of ``joint_q``."""
+        self.root_vel = _view(jqd, wp.spatial_vector, (n,), (qd_row,), 0)
+        """Trunk (COM linear, angular) world velocity per env, (num_envs,) view of ``joint_qd``."""
+        self.joint_pos = _view(jq, float, (n, NUM_JOINTS), (q_row, 4), 7 * 4)
+        """Leg joint angles q, (num_envs, 12) view of ``joint_q``."""
+        self.joint_vel = _view(jqd, float, (n, NUM_JOINTS), (qd_row, 4), 6 * 4)
+        """Leg joint velocities qd, (num_envs, 12) view of ``joint_qd``."""
 
     # ------------------------------------------------------------------ stepping
     def _substep(self, s_in, s_out) -> None:
@@ -534,6 +545,13 @@ class World:
         """Mass of one robot [kg] (all bodies below the trunk in the template)."""
         t = self._robot_template
         return float(sum(m for m, lbl in zip(t.body_mass, t.body_label) if "/trunk" in lbl))
+
+
+def _view(base: wp.array, dtype, shape: tuple, strides: tuple, offset_bytes: int) -> wp.array:
+    """A strided Warp view into ``base`` (no copy); the view keeps ``base`` alive."""
+    v = wp.array(ptr=base.ptr + offset_bytes, dtype=dtype, shape=shape, strides=strides, device=base.device)
+    v._ref = base
+    return v
 
 
 def _torch():

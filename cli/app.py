@@ -1,0 +1,37 @@
+"""The ``kresl`` Typer app. Each command lives in its own module under ``cli/``."""
+
+from __future__ import annotations
+
+import typer
+
+from kresl_warp.cli import bench as _bench
+from kresl_warp.cli import fit_kernel as _fit_kernel
+from kresl_warp.cli.terrain import terrain_app
+
+app = typer.Typer(
+    name="kresl",
+    help="Quadruped locomotion by kernel-based residual learning on NVIDIA Warp and Newton.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+
+@app.callback()
+def _root() -> None:
+    """kresl: collect (MPC expert) -> fit-kernel -> train (PPO residual) -> eval."""
+
+
+app.command("bench")(_bench.bench)
+app.command("fit-kernel")(_fit_kernel.fit_kernel)
+app.add_typer(terrain_app, name="terrain")
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app()
+
+
+if __name__ == "__main__":
+    main()

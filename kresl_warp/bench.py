@@ -1,0 +1,205 @@
+"""Throughput of the batched world: bare physics against the full control step.
+
+*Bare physics* is Newton alone: ``substeps`` SolverMuJoCo steps per replay with the joint
+torques frozen at a standing value. The *full control step* is what every controller in kresl
+runs at 200 Hz: command generator (chasing a target) + gait generator + a foot-target source +
+IK, then 5 x (PD + push + physics), then contact and blow-up checks, captured as one graph.
+Here the foot-target source is :data:`stepping_feet_kernel` (nominal footholds, swing feet lifted
+along a half sine): the same launches the kernel controller makes, without the MLP.
+
+Runs: ``kresl bench --device cuda:0 --envs 4096``
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from kresl_warp.config import STAND_Q, SimConfig
+from kresl_warp.kernels import command as cmd_k
+from kresl_warp.kernels import gait as gait_k
+from kresl_warp.kernels.ik import joint_angles_flat_kernel, leg_fk
+
+
+@wp.kernel
+def stepping_feet_kernel(
+    phase: wp.array2d[float],
+    swing: wp.array2d[wp.int32],
+    r_swing: wp.array[float],
+    command: wp.array2d[float],
+    t_stance: wp.array[float],
+    nominal: wp.array[wp.vec3],
+    step_height: float,
+    feet: wp.array2d[float],
+):
+    """dim (num_envs, 4): foot targets (num_envs, 12) in the trunk frame — nominal footholds
+    shifted by half a stride of the commanded velocity, swing feet lifted by a half sine."""
+    i, leg = wp.tid()
+    p = nominal[leg]
+    stride_x = 0.5 * command[i, 0] * t_stance[i]
+    stride_y = 0.5 * command[i, 1] * t_stance[i]
+    r = r_swing[i]
+    phi = phase[i, leg]
+    if swing[i, leg] != 0:
+        s = phi / r  # 0 -> 1 over the swing
+        p = p + wp.vec3((2.0 * s - 1.0) * stride_x, (2.0 * s - 1.0) * stride_y, step_height * wp.sin(wp.pi * s))
+    else:
+        s = (phi - r) / (1.0 - r)  # 0 -> 1 over the stance
+        p = p + wp.vec3((1.0 - 2.0 * s) * stride_x, (1.0 - 2.0 * s) * stride_y, 0.0)
+    feet[i, 3 * leg + 0] = p[0]
+    feet[i, 3 * leg + 1] = p[1]
+    feet[i, 3 * leg + 2] = p[2]
+
+
+@wp.kernel
+def _nominal_feet_kernel(q: wp.array[float], out: wp.array[wp.vec3]):
+    leg = wp.tid()
+    out[leg] = leg_fk(leg, wp.vec3(q[3 * leg], q[3 * leg + 1], q[3 * leg + 2]))
+
+
+class SteppingController:
+    """Command generator + gait + stepping foot targets + IK as control hooks of a World."""
+
+    def __init__(self, world, gait: str = "trot", step_height: float = 0.08, seed: int = 0):
+        n, d = world.num_envs, world.device
+        self.world = world
+        self.theta, self.t_stance, self.r_swing = gait_k.gait_arrays(gait, n, d)
+        self.t = wp.zeros(n, dtype=float, device=d)
+        self.phase = wp.zeros((n, 4), dtype=float, device=d)
+        self.phase_norm = wp.zeros((n, 4), dtype=float, device=d)
+        self.swing = wp.zeros((n, 4), dtype=wp.int32, device=d)
+        self.command = wp.zeros((n, 3), dtype=float, device=d)
+        self.step_phase = wp.zeros(n, dtype=wp.int32, device=d)
+        self.distance = wp.zeros(n, dtype=float, device=d)
+        self.reached = wp.zeros(n, dtype=wp.int32, device=d)
+        self.target = wp.zeros((n, 2), dtype=float, device=d)
+        self.sample_count = wp.zeros(n, dtype=wp.int32, device=d)
+        self.feet = wp.zeros((n, 12), dtype=float, device=d)
+        self.unreachable = wp.zeros((n, 4), dtype=wp.int32, device=d)
+        self.nominal = wp.zeros(4, dtype=wp.vec3, device=d)
+        stand = wp.array(np.tile(np.asarray(STAND_Q, np.float32), 4), dtype=float, device=d)
+        wp.launch(_nominal_feet_kernel, dim=4, inputs=[stand], outputs=[self.nominal], device=d)
+        self.params = cmd_k.command_params(control_dt=world.cfg.control_dt)
+        self.step_height = float(step_height)
+        self.seed = int(seed)
+        wp.launch(
+            cmd_k.command_sample_targets, dim=n,
+            inputs=[world.root_tf, world._all, self.seed, 2.5, 4.0], outputs=[self.sample_count, self.target],
+            device=d,
+        )
+        world.control_hooks.append(self.launch)
+
+    def launch(self) -> None:
+        w, n, d = self.world, self.world.num_envs, self.world.device
+        wp.launch(
+            cmd_k.command_step, dim=n,
+            inputs=[w.root_tf, w.root_tf, self.target, self.params],
+            outputs=[self.command, self.step_phase, self.distance, self.reached], device=d,
+        )
+        wp.launch(
+            cmd_k.command_sample_targets, dim=n,
+            inputs=[w.root_tf, self.reached, self.seed, 2.5, 4.0], outputs=[self.sample_count, self.target],
+            device=d,
+        )
+        wp.launch(gait_k.gait_advance, dim=n, inputs=[self.t, self.t_stance, self.r_swing, w.cfg.control_dt], device=d)
+        wp.launch(
+            gait_k.gait_phase, dim=(n, 4), inputs=[self.t, self.theta, self.t_stance, self.r_swing],
+            outputs=[self.phase, self.phase_norm, self.swing], device=d,
+        )
+        wp.launch(
+            stepping_feet_kernel, dim=(n, 4),
+            inputs=[self.phase, self.swing, self.r_swing, self.command, self.t_stance, self.nominal, self.step_height],
+            outputs=[self.feet], device=d,
+        )
+        wp.launch(joint_angles_flat_kernel, dim=(n, 4), inputs=[self.feet], outputs=[w.q_target, self.unreachable], device=d)
+
+
+@dataclass
+class BenchResult:
+    device: str
+    device_name: str
+    num_envs: int
+    terrain: str
+    build_s: float
+    compile_s: float
+    physics_steps_per_s: float
+    """Bare physics: env-physics-steps per second (num_envs x substeps x replays / s)."""
+    control_physics_steps_per_s: float
+    """Full control step, counted in physics steps (num_envs x substeps x replays / s)."""
+    ratio: float
+    env_steps_per_s: float
+    """Full control steps x num_envs per second (200 Hz env-steps)."""
+    gpu_mem_mb: float | None
+    blowups: int
+    falls: int
+
+
+def _time_replays(graph_or_fn, seconds: float, device) -> tuple[int, float]:
+    """Replay until ``seconds`` have passed (checked every batch); returns (replays, elapsed)."""
+    run = (lambda: wp.capture_launch(graph_or_fn)) if not callable(graph_or_fn) else graph_or_fn
+    batch, count = 10, 0
+    wp.synchronize_device(device)
+    t0 = time.perf_counter()
+    while True:
+        for _ in range(batch):
+            run()
+        count += batch
+        wp.synchronize_device(device)
+        elapsed = time.perf_counter() - t0
+        if elapsed >= seconds:
+            return count, elapsed
+        batch = min(batch * 2, 1000)
+
+
+def run_bench(device: str, num_envs: int, seconds: float = 5.0, terrain=None, progress=None) -> BenchResult:
+    """Measure bare physics and full control-step throughput on ``device`` with ``num_envs`` envs."""
+    from kresl_warp.sim import World
+
+    wp.config.quiet = True
+    dev = wp.get_device(device)
+    t0 = time.perf_counter()
+    world = World(SimConfig(num_envs=num_envs, device=device), terrain=terrain)
+    build_s = time.perf_counter() - t0
+    ctrl = SteppingController(world, gait="trot")
+
+    t0 = time.perf_counter()
+    world.step()  # capture (compiles every kernel first)
+    wp.synchronize_device(dev)
+    compile_s = time.perf_counter() - t0
+    for _ in range(100):  # settle onto the feet, walk a little
+        world.step()
+    if progress:
+        progress("full control step")
+    replays, el = _time_replays(world._graph, seconds, dev)
+    env_steps = replays * num_envs / el
+    control_phys = env_steps * world.substeps
+
+    # bare physics: same state, torques frozen at the last PD output
+    if progress:
+        progress("bare physics")
+    if dev.is_cuda or world.cfg.use_graph:
+        world.physics_step()  # warm
+        with wp.ScopedCapture(device=dev, force_module_load=False) as cap:
+            world.physics_step()
+        bare = cap.graph
+    else:
+        bare = world.physics_step
+    replays_b, el_b = _time_replays(bare, seconds, dev)
+    phys = replays_b * num_envs * world.substeps / el_b
+
+    mem = None
+    if dev.is_cuda:
+        mem = wp.get_mempool_used_mem_high(dev) / 2**20 if wp.is_mempool_enabled(dev) else None
+    bodies = world.body_contact.numpy()
+    del ctrl
+    return BenchResult(
+        device=str(dev), device_name=dev.name, num_envs=num_envs,
+        terrain=getattr(terrain, "name", "flat"), build_s=build_s, compile_s=compile_s,
+        physics_steps_per_s=phys, control_physics_steps_per_s=control_phys, ratio=control_phys / phys,
+        env_steps_per_s=env_steps, gpu_mem_mb=mem, blowups=int(world.blowup_count.numpy().sum()),
+        falls=int(bodies.sum()),
+    )
+
