@@ -1,0 +1,234 @@
+"""The MPC expert (the teacher): convex MPC stance forces + Raibert swing, driving a World.
+
+Per 200 Hz control step:
+
+1. device — command generator (chasing each env's target), gait generator, and
+   :data:`~kresl_warp.mpc.swing.mpc_pack_kernel` gathering the QP inputs into one array;
+2. host — one copy of that array; :func:`~kresl_warp.mpc.stance_forces` for every env, split
+   over a pool of worker processes (one PIQP solver per worker and problem shape);
+3. device — the forces are copied back and the World's captured step runs
+   :data:`~kresl_warp.mpc.swing.swing_stance_kernel` (swing IK targets, stance ``J^T f``
+   torques) and 5 x (PD + physics).
+
+No per-env Python runs in the simulation step; the QP loop over envs runs in the workers.
+
+Success criteria (tests/test_expert.py): trot at commanded velocities with mean realised velocity
+within 0.05 m/s of the command, no fall; reaches consecutive targets 2.5 m away.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import multiprocessing as mp
+
+import numpy as np
+import warp as wp
+
+from kresl_warp.config import gait as gait_params
+from kresl_warp.kernels import command as cmd_k
+from kresl_warp.kernels import gait as gait_k
+from kresl_warp.mpc import swing as sw
+from kresl_warp.mpc.convex_mpc import stance_forces
+from kresl_warp.mpc.rigid_body import a1_rigid_body
+
+DEFAULT_STEP_HEIGHT = 0.10
+DEFAULT_RIDE_HEIGHT = 0.24
+
+
+def solve_pack(pack: np.ndarray) -> np.ndarray:
+    """QP for every row of a packed state array (num_envs, PACK) -> world-frame ground reaction
+    forces (num_envs, 4, 3). Runs in worker processes."""
+    n = pack.shape[0]
+    body = a1_rigid_body()
+    swing = pack[:, sw.OFF_SWING : sw.OFF_SWING + 4] > 0.5
+    sched = pack[:, sw.OFF_SCHED : sw.OFF_SCHED + 4 * sw.HORIZON].reshape(n, sw.HORIZON, 4) > 0.5
+    cmd = pack[:, sw.OFF_CMD : sw.OFF_CMD + 3]
+    ride = pack[:, sw.OFF_RIDE]
+    # COM height above the foot-sphere centres that puts the trunk origin at the ride height
+    height_des = ride + body.com[2] - sw.FOOT_RADIUS
+    f = stance_forces(
+        pack[:, sw.OFF_RPY : sw.OFF_RPY + 3],
+        pack[:, sw.OFF_V : sw.OFF_V + 3],
+        pack[:, sw.OFF_W : sw.OFF_W + 3],
+        pack[:, sw.OFF_FEET_COM : sw.OFF_FEET_COM + 12].reshape(n, 4, 3),
+        ~swing,
+        cmd[:, :2],
+        cmd[:, 2],
+        height_des,
+        contacts_horizon=sched,
+    )
+    yaw = pack[:, sw.OFF_RPY + 2]
+    c, s = np.cos(yaw), np.sin(yaw)
+    fw = np.empty_like(f)
+    fw[..., 0] = c[:, None] * f[..., 0] - s[:, None] * f[..., 1]
+    fw[..., 1] = s[:, None] * f[..., 0] + c[:, None] * f[..., 1]
+    fw[..., 2] = f[..., 2]
+    return fw
+
+
+class QPPool:
+    """Solves packed QPs over ``workers`` processes (0 or 1: in this process)."""
+
+    def __init__(self, workers: int = 0):
+        self.workers = int(workers)
+        self._pool = None
+        if self.workers > 1:
+            ctx = mp.get_context("spawn")
+            self._pool = cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
+
+    def __call__(self, pack: np.ndarray) -> np.ndarray:
+        if self._pool is None:
+            return solve_pack(pack)
+        chunks = np.array_split(pack, self.workers)
+        return np.concatenate(list(self._pool.map(solve_pack, chunks)), axis=0)
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(cancel_futures=True)
+            self._pool = None
+
+
+class MPCExpert:
+    """Convex-MPC locomotion for every env of a :class:`~kresl_warp.sim.World`.
+
+    Attributes (device arrays, leading dim num_envs): ``command`` (vx, vy, yaw rate; heading
+    frame), ``target`` (x, y), ``step_height``, ``ride_height``, ``phase``, ``phase_norm``,
+    ``swing``, ``labels`` (kernel labels after the step, (N, 12)) and ``pack`` (the QP inputs).
+    """
+
+    def __init__(
+        self,
+        world,
+        gait: str = "trot",
+        t_stance: float | None = 0.2,
+        r_swing: float | None = None,
+        workers: int = 0,
+        seed: int = 0,
+        target_range: tuple[float, float] = (2.5, 4.0),
+    ):
+        n, d = world.num_envs, world.device
+        self.world = world
+        self.seed = int(seed)
+        self.target_range = target_range
+        params = gait_params(gait, t_stance=t_stance, r_swing=r_swing)
+        self.gait = params
+        self.theta, self.t_stance, self.r_swing = gait_k.gait_arrays(params, n, d)
+        self.t = wp.zeros(n, dtype=float, device=d)
+        self.phase = wp.zeros((n, 4), dtype=float, device=d)
+        self.phase_norm = wp.zeros((n, 4), dtype=float, device=d)
+        self.swing = wp.zeros((n, 4), dtype=wp.int32, device=d)
+        self.command = wp.zeros((n, 3), dtype=float, device=d)
+        self.step_phase = wp.zeros(n, dtype=wp.int32, device=d)
+        self.distance = wp.zeros(n, dtype=float, device=d)
+        self.reached = wp.zeros(n, dtype=wp.int32, device=d)
+        self.target = wp.zeros((n, 2), dtype=float, device=d)
+        self.sample_count = wp.zeros(n, dtype=wp.int32, device=d)
+        self.step_height = wp.full(n, DEFAULT_STEP_HEIGHT, dtype=float, device=d)
+        self.ride_height = wp.full(n, DEFAULT_RIDE_HEIGHT, dtype=float, device=d)
+        self.forces = wp.zeros((n, 4), dtype=wp.vec3, device=d)
+        self.prev_swing = wp.zeros((n, 4), dtype=wp.int32, device=d)
+        self.liftoff = wp.zeros((n, 4), dtype=wp.vec3, device=d)
+        self.feet_ref = wp.zeros((n, 12), dtype=float, device=d)
+        self.labels = wp.zeros((n, 12), dtype=float, device=d)
+        self.pack = wp.zeros((n, sw.PACK), dtype=float, device=d)
+        self.params = cmd_k.command_params(control_dt=world.cfg.control_dt)
+        self.com = wp.vec3(*a1_rigid_body().com.tolist())
+        self.fixed_command: np.ndarray | None = None
+        self.qp = QPPool(workers)
+        self._pre_graph = None
+        world.control_hooks.append(self._hook)
+        self.new_targets(None)
+
+    # ------------------------------------------------------------------ device launches
+    def _pre(self) -> None:
+        w, n, d = self.world, self.world.num_envs, self.world.device
+        if self.fixed_command is None:
+            wp.launch(
+                cmd_k.command_step, dim=n, inputs=[w.root_tf, w.root_tf, self.target, self.params],
+                outputs=[self.command, self.step_phase, self.distance, self.reached], device=d,
+            )
+        wp.launch(gait_k.gait_advance, dim=n, inputs=[self.t, self.t_stance, self.r_swing, w.cfg.control_dt], device=d)
+        wp.launch(
+            gait_k.gait_phase, dim=(n, 4), inputs=[self.t, self.theta, self.t_stance, self.r_swing],
+            outputs=[self.phase, self.phase_norm, self.swing], device=d,
+        )
+        wp.launch(
+            sw.mpc_pack_kernel, dim=n,
+            inputs=[w.root_tf, w.root_vel, w.joint_pos, self.com, self.t, self.theta, self.t_stance, self.r_swing,
+                    self.swing, self.phase, self.phase_norm, self.command, self.step_height, self.ride_height,
+                    self.reached, w.body_contact],
+            outputs=[self.pack], device=d,
+        )
+
+    def _hook(self) -> None:
+        w, n, d = self.world, self.world.num_envs, self.world.device
+        wp.launch(
+            sw.swing_stance_kernel, dim=(n, 4),
+            inputs=[w.root_tf, w.root_vel, w.joint_pos, self.swing, self.phase, self.r_swing, self.t_stance,
+                    self.command, self.step_height, self.ride_height, self.forces, sw.RAIBERT_GAIN],
+            outputs=[self.prev_swing, self.liftoff, w.q_target, w.kp_scale, w.kd_scale, w.tau_ff, self.feet_ref],
+            device=d,
+        )
+
+    def _post(self) -> None:
+        w = self.world
+        wp.launch(sw.label_kernel, dim=(w.num_envs, 4), inputs=[self.swing, self.feet_ref, w.joint_pos],
+                  outputs=[self.labels], device=w.device)
+
+    # ------------------------------------------------------------------ public
+    def set_command(self, command: np.ndarray | None) -> None:
+        """Hold a fixed (num_envs, 3) command (vx, vy, yaw rate) instead of chasing targets;
+        ``None`` goes back to the command generator."""
+        if command is None:
+            self.fixed_command = None
+            return
+        command = np.asarray(command, dtype=np.float32).reshape(self.world.num_envs, 3)
+        self.fixed_command = command
+        self.command.assign(command)
+
+    def new_targets(self, mask) -> None:
+        """Draw new targets (``target_range`` m away, random direction) for masked envs (all if None)."""
+        w = self.world
+        m = w._all if mask is None else _as_mask(mask, w.device)
+        wp.launch(
+            cmd_k.command_sample_targets, dim=w.num_envs,
+            inputs=[w.root_tf, m, self.seed, float(self.target_range[0]), float(self.target_range[1])],
+            outputs=[self.sample_count, self.target], device=w.device,
+        )
+
+    def reset(self, mask) -> None:
+        """Reset the masked envs: robot to its start pose, gait clock and command to zero."""
+        w = self.world
+        m = _as_mask(mask, w.device)
+        w.reset(m)
+        wp.launch(gait_k.gait_reset, dim=w.num_envs, inputs=[self.t, m, 0.0], device=w.device)
+        if self.fixed_command is None:
+            wp.launch(cmd_k.command_reset, dim=w.num_envs, inputs=[m], outputs=[self.command, self.step_phase],
+                      device=w.device)
+        wp.launch(_zero_rows_kernel, dim=w.num_envs, inputs=[m], outputs=[self.prev_swing], device=w.device)
+
+    def step(self) -> np.ndarray:
+        """One control step; returns the packed QP inputs (host copy) it acted on."""
+        self._pre()
+        pack = self.pack.numpy()
+        self.forces.assign(self.qp(pack).astype(np.float32))
+        self.world.step()
+        self._post()
+        return pack
+
+    def close(self) -> None:
+        self.qp.close()
+
+
+@wp.kernel
+def _zero_rows_kernel(mask: wp.array[wp.int32], a: wp.array2d[wp.int32]):
+    i = wp.tid()
+    if mask[i] != 0:
+        for k in range(a.shape[1]):
+            a[i, k] = 0
+
+
+def _as_mask(mask, device) -> wp.array:
+    if isinstance(mask, wp.array):
+        return mask
+    return wp.array(np.asarray(mask, dtype=np.int32), dtype=wp.int32, device=device)

@@ -1,0 +1,261 @@
+"""Swing and stance legs of the MPC expert, as Warp kernels on the simulation device.
+
+Swing legs follow a Raibert-heuristic foothold: relative to the hip, in the yaw-aligned frame,
+
+    p_land,xy = v_hip t_stance / 2 - k (v_hip,des - v_hip)        (k = 0.03)
+    p_land,z  = -(ride_height - foot_radius)                      (below the trunk origin)
+
+reached from the lift-off position along a curve whose height peaks ``step_height`` above the
+higher of lift-off and touch-down at mid-swing; IK turns the reference into PD joint targets.
+Stance legs run on torques ``tau = -J(q)^T R^T f`` from the MPC's ground reaction forces ``f``
+(world frame), with the PD gains scaled to zero.
+
+:data:`mpc_pack_kernel` gathers the per-env state the QP needs into one (num_envs, PACK) array so
+the host reads it with one copy per control step.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from kresl_warp.kernels.gait import gait_leg_phase, gait_step_period
+from kresl_warp.kernels.ik import ABD_OFFSET, hip_offset, leg_fk, leg_ik, leg_jacobian, leg_side
+
+RAIBERT_GAIN = 0.03
+"""Raibert feedback gain on the hip velocity error [s]."""
+FOOT_RADIUS = 0.02
+HORIZON = 10
+"""MPC horizon steps (must match ConvexMPCConfig.horizon)."""
+MPC_DT = 0.025
+"""MPC step [s] (must match ConvexMPCConfig.dt)."""
+
+# Packed per-env state (floats): rpy, position, v and w (yaw frame), feet relative to the COM
+# (trunk axes, 12), swing mask (4), predicted stance over the horizon (H x 4), command (3), ride
+# height, feet relative to the trunk origin (trunk axes, 12), raw and normalised phases (4 + 4),
+# joint angles (12), step height, target reached, body contact.
+OFF_RPY, OFF_POS, OFF_V, OFF_W, OFF_FEET_COM, OFF_SWING, OFF_SCHED = 0, 3, 6, 9, 12, 24, 28
+OFF_CMD = OFF_SCHED + 4 * HORIZON
+OFF_RIDE = OFF_CMD + 3
+OFF_FEET = OFF_RIDE + 1
+OFF_PHASE = OFF_FEET + 12
+OFF_PHASE_NORM = OFF_PHASE + 4
+OFF_Q = OFF_PHASE_NORM + 4
+OFF_STEP = OFF_Q + 12
+OFF_REACHED = OFF_STEP + 1
+OFF_BODY_CONTACT = OFF_REACHED + 1
+PACK = OFF_BODY_CONTACT + 1
+"""Floats per env in the packed state."""
+_OFF_SCHED = wp.constant(OFF_SCHED)
+_HORIZON = wp.constant(HORIZON)
+_MPC_DT = wp.constant(MPC_DT)
+_OFF_CMD = wp.constant(OFF_CMD)
+_OFF_FEET = wp.constant(OFF_FEET)
+_OFF_PHASE = wp.constant(OFF_PHASE)
+_OFF_PHASE_NORM = wp.constant(OFF_PHASE_NORM)
+_OFF_Q = wp.constant(OFF_Q)
+_OFF_STEP = wp.constant(OFF_STEP)
+_OFF_REACHED = wp.constant(OFF_REACHED)
+_OFF_BODY_CONTACT = wp.constant(OFF_BODY_CONTACT)
+
+_ABD_C = wp.constant(ABD_OFFSET)
+_RADIUS = wp.constant(FOOT_RADIUS)
+
+
+@wp.func
+def yaw_of(q: wp.quat) -> float:
+    """Heading (rotation about world z) of an xyzw quaternion."""
+    return wp.atan2(2.0 * (q[3] * q[2] + q[0] * q[1]), 1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2]))
+
+
+@wp.func
+def roll_pitch(q: wp.quat) -> wp.vec2:
+    """(roll, pitch) of an xyzw quaternion, ZYX convention."""
+    x = q[0]
+    y = q[1]
+    z = q[2]
+    w = q[3]
+    roll = wp.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = wp.asin(wp.clamp(2.0 * (w * y - z * x), -1.0, 1.0))
+    return wp.vec2(roll, pitch)
+
+
+@wp.func
+def yaw_frame(q: wp.quat) -> wp.quat:
+    return wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), yaw_of(q))
+
+
+@wp.func
+def swing_curve(s: float, p0: wp.vec3, p1: wp.vec3, height: float) -> wp.vec3:
+    """Swing reference at swing progress ``s`` in [0, 1] from ``p0`` to ``p1``: planar cosine
+    blend, height through two parabola halves peaking ``height`` above max(z0, z1) at s = 0.5."""
+    s = wp.clamp(s, 0.0, 1.0)
+    u = 0.5 - 0.5 * wp.cos(wp.pi * s)
+    apex = wp.max(p0[2], p1[2]) + height
+    z = float(0.0)
+    if s <= 0.5:
+        a = 1.0 - 2.0 * s
+        z = p0[2] + (apex - p0[2]) * (1.0 - a * a)
+    else:
+        b = 2.0 * s - 1.0
+        z = apex + (p1[2] - apex) * b * b
+    return wp.vec3(p0[0] + (p1[0] - p0[0]) * u, p0[1] + (p1[1] - p0[1]) * u, z)
+
+
+@wp.kernel
+def mpc_pack_kernel(
+    root_tf: wp.array[wp.transform],
+    root_vel: wp.array[wp.spatial_vector],
+    joint_pos: wp.array2d[float],
+    com_offset: wp.vec3,
+    t: wp.array[float],
+    theta: wp.array2d[float],
+    t_stance: wp.array[float],
+    r_swing: wp.array[float],
+    swing: wp.array2d[wp.int32],
+    phase: wp.array2d[float],
+    phase_norm: wp.array2d[float],
+    command: wp.array2d[float],
+    step_height: wp.array[float],
+    ride_height: wp.array[float],
+    reached: wp.array[wp.int32],
+    body_contact: wp.array[wp.int32],
+    pack: wp.array2d[float],
+):
+    """dim num_envs: the QP inputs of every env, see :data:`PACK` for the layout."""
+    i = wp.tid()
+    X = root_tf[i]
+    q = wp.transform_get_rotation(X)
+    p = wp.transform_get_translation(X)
+    rp = roll_pitch(q)
+    qy = yaw_frame(q)
+    v = wp.quat_rotate_inv(qy, wp.spatial_top(root_vel[i]))
+    w = wp.quat_rotate_inv(qy, wp.spatial_bottom(root_vel[i]))
+    pack[i, 0] = rp[0]
+    pack[i, 1] = rp[1]
+    pack[i, 2] = yaw_of(q)
+    for c in range(3):
+        pack[i, 3 + c] = p[c]
+        pack[i, 6 + c] = v[c]
+        pack[i, 9 + c] = w[c]
+    for leg in range(4):
+        j = 3 * leg
+        f = leg_fk(leg, wp.vec3(joint_pos[i, j], joint_pos[i, j + 1], joint_pos[i, j + 2]))
+        rel = f - com_offset
+        for c in range(3):
+            pack[i, 12 + j + c] = rel[c]
+            pack[i, _OFF_FEET + j + c] = f[c]
+        pack[i, 24 + leg] = float(swing[i, leg])
+        pack[i, _OFF_PHASE + leg] = phase[i, leg]
+        pack[i, _OFF_PHASE_NORM + leg] = phase_norm[i, leg]
+        for c in range(3):
+            pack[i, _OFF_Q + j + c] = joint_pos[i, j + c]
+    t_step = gait_step_period(t_stance[i], r_swing[i])
+    for h in range(_HORIZON):
+        for leg in range(4):
+            phi = gait_leg_phase(theta[i, leg], t[i] + float(h) * _MPC_DT, t_step)
+            st = float(0.0)
+            if phi > r_swing[i]:
+                st = 1.0
+            pack[i, _OFF_SCHED + 4 * h + leg] = st
+    for c in range(3):
+        pack[i, _OFF_CMD + c] = command[i, c]
+    pack[i, _OFF_CMD + 3] = ride_height[i]
+    pack[i, _OFF_STEP] = step_height[i]
+    pack[i, _OFF_REACHED] = float(reached[i])
+    pack[i, _OFF_BODY_CONTACT] = float(body_contact[i])
+
+
+@wp.kernel
+def swing_stance_kernel(
+    root_tf: wp.array[wp.transform],
+    root_vel: wp.array[wp.spatial_vector],
+    joint_pos: wp.array2d[float],
+    swing: wp.array2d[wp.int32],
+    phase: wp.array2d[float],
+    r_swing: wp.array[float],
+    t_stance: wp.array[float],
+    command: wp.array2d[float],
+    step_height: wp.array[float],
+    ride_height: wp.array[float],
+    forces: wp.array2d[wp.vec3],
+    raibert_gain: float,
+    prev_swing: wp.array2d[wp.int32],
+    liftoff: wp.array2d[wp.vec3],
+    q_target: wp.array2d[float],
+    kp_scale: wp.array2d[float],
+    kd_scale: wp.array2d[float],
+    tau_ff: wp.array2d[float],
+    feet_ref: wp.array2d[float],
+):
+    """dim (num_envs, 4): swing legs -> Raibert reference -> IK -> PD targets; stance legs ->
+    ``-J^T R^T f`` torques. ``feet_ref`` (num_envs, 12) is the trunk-frame swing reference (the
+    swing label) and the current foot position for stance legs.
+
+    Args:
+        forces: ground reaction forces from the MPC, world frame [N], shape (num_envs, 4).
+        prev_swing: swing mask of the previous control step (updated here), (num_envs, 4).
+        liftoff: foot position at lift-off, yaw frame relative to the trunk origin, (num_envs, 4).
+    """
+    i, leg = wp.tid()
+    X = root_tf[i]
+    q = wp.transform_get_rotation(X)
+    qy = yaw_frame(q)
+    q_rp = wp.quat_inverse(qy) * q  # trunk axes -> yaw-aligned axes
+    j = 3 * leg
+    qj = wp.vec3(joint_pos[i, j], joint_pos[i, j + 1], joint_pos[i, j + 2])
+    foot = leg_fk(leg, qj)  # trunk frame
+    foot_yaw = wp.quat_rotate(q_rp, foot)
+
+    if swing[i, leg] != 0:
+        if prev_swing[i, leg] == 0:
+            liftoff[i, leg] = foot_yaw
+        hip = wp.quat_rotate(q_rp, hip_offset(leg) + wp.vec3(0.0, leg_side(leg) * _ABD_C, 0.0))
+        v = wp.quat_rotate_inv(qy, wp.spatial_top(root_vel[i]))
+        w = wp.quat_rotate_inv(qy, wp.spatial_bottom(root_vel[i]))
+        v_hip = v + wp.cross(wp.vec3(0.0, 0.0, w[2]), hip)
+        v_des = wp.vec3(command[i, 0], command[i, 1], 0.0) + wp.cross(wp.vec3(0.0, 0.0, command[i, 2]), hip)
+        land = hip + v_hip * (0.5 * t_stance[i]) - raibert_gain * (v_des - v_hip)
+        land = wp.vec3(land[0], land[1], -(ride_height[i] - _RADIUS))
+        s = phase[i, leg] / r_swing[i]
+        ref_yaw = swing_curve(s, liftoff[i, leg], land, step_height[i])
+        ref = wp.quat_rotate_inv(q_rp, ref_yaw)
+        qt, flag = leg_ik(leg, ref)
+        q_target[i, j] = qt[0]
+        q_target[i, j + 1] = qt[1]
+        q_target[i, j + 2] = qt[2]
+        for c in range(3):
+            kp_scale[i, j + c] = 1.0
+            kd_scale[i, j + c] = 1.0
+            tau_ff[i, j + c] = 0.0
+            feet_ref[i, j + c] = ref[c]
+    else:
+        f_trunk = wp.quat_rotate_inv(q, forces[i, leg])
+        J = leg_jacobian(leg, qj)
+        tau = -(wp.transpose(J) @ f_trunk)
+        for c in range(3):
+            q_target[i, j + c] = qj[c]
+            kp_scale[i, j + c] = 0.0
+            kd_scale[i, j + c] = 0.0
+            tau_ff[i, j + c] = tau[c]
+            feet_ref[i, j + c] = foot[c]
+    prev_swing[i, leg] = swing[i, leg]
+
+
+@wp.kernel
+def label_kernel(
+    swing: wp.array2d[wp.int32],
+    feet_ref: wp.array2d[float],
+    joint_pos: wp.array2d[float],
+    labels: wp.array2d[float],
+):
+    """dim (num_envs, 4): kernel training labels after the control step — swing legs: the
+    Raibert swing reference; stance legs: the foot position after the MPC torques were applied."""
+    i, leg = wp.tid()
+    j = 3 * leg
+    if swing[i, leg] != 0:
+        for c in range(3):
+            labels[i, j + c] = feet_ref[i, j + c]
+    else:
+        f = leg_fk(leg, wp.vec3(joint_pos[i, j], joint_pos[i, j + 1], joint_pos[i, j + 2]))
+        for c in range(3):
+            labels[i, j + c] = f[c]
