@@ -5,6 +5,8 @@ from __future__ import annotations
 import typer
 
 from kresl_warp.cli import bench as _bench
+from kresl_warp.cli import train as _train
+from kresl_warp.cli import collect as _collect
 from kresl_warp.cli import fit_kernel as _fit_kernel
 from kresl_warp.cli.terrain import terrain_app
 
@@ -24,6 +26,8 @@ def _root() -> None:
 
 
 app.command("bench")(_bench.bench)
+app.command("train")(_train.train)
+app.command("collect")(_collect.collect)
 app.command("fit-kernel")(_fit_kernel.fit_kernel)
 app.add_typer(terrain_app, name="terrain")
 

@@ -138,6 +138,8 @@ class SimConfig:
     njmax: int | None = None
     """MuJoCo-Warp constraint rows per world; None lets Newton size it."""
     foot_friction: float = 0.8
+    contact_gap: float = 0.01
+    """Contact detection gap of the robot's shapes [m]."""
     gravity: float = -9.81
     """Gravity along world z [m/s^2]."""
     use_graph: bool = True

@@ -23,6 +23,8 @@ from kresl_warp.config import NUM_JOINTS, PDConfig, PushConfig, SimConfig, STAND
 from kresl_warp.kernels.pd import pd_kernel
 from kresl_warp.kernels.push import apply_push_kernel, push_schedule_kernel, start_push_kernel
 
+wp.config.quiet = True
+
 ASSET = Path(__file__).parent / "assets" / "a1.xml"
 """The A1 MJCF written from the published numbers."""
 
@@ -34,7 +36,8 @@ MAX_BASE_SPEED = 50.0
 
 # geom roles for contact classification
 _ROLE_NONE = -1
-_ROLE_BODY = 4  # trunk, thigh or calf touching something: a fall indicator
+_ROLE_BODY = 4  # trunk or thigh touching something: a fall indicator (calves brush the ground
+# legitimately when a foot sinks into the soft contact at touch-down)
 
 
 @wp.kernel
@@ -192,6 +195,9 @@ class World:
         # --- one env's template: the robot (+ the terrain's moving parts)
         robot = newton.ModelBuilder(gravity=(0.0, 0.0, cfg.gravity))
         newton.solvers.SolverMuJoCo.register_custom_attributes(robot)
+        # contact gap of the robot's shapes: Newton's 0.1 m default makes a foot test ~50 heightfield
+        # prisms (MuJoCo's per-pair cap) and drop the ones under it
+        robot.rigid_gap = cfg.contact_gap
         robot.add_mjcf(str(ASSET), enable_self_collisions=False, parse_visuals=False)
         stand = np.tile(np.asarray(STAND_Q, dtype=np.float32), 4)
         robot.joint_q[:3] = [0.0, 0.0, cfg.init_height]
@@ -282,9 +288,9 @@ class World:
             for k, leg in enumerate(LEG_NAMES):
                 if name == f"{leg}_foot_geom":
                     roles[g] = k
-            if name == "trunk_box" or name.endswith("_thigh_geom") or name.endswith("_calf_geom"):
+            if name == "trunk_box" or name.endswith("_thigh_geom"):
                 roles[g] = _ROLE_BODY
-        if (roles >= 0).sum() != 4 + 9:
+        if (roles >= 0).sum() != 4 + 5:
             raise RuntimeError("could not find the A1's foot and body geoms in the MuJoCo model")
         self.geom_role = wp.array(roles, dtype=wp.int32, device=self.device)
 
@@ -304,7 +310,7 @@ class World:
         self.foot_contact = wp.zeros((n, 4), dtype=wp.int32, device=d)
         """Foot i touches something at the end of the control step, shape (num_envs, 4)."""
         self.body_contact = wp.zeros(n, dtype=wp.int32, device=d)
-        """Trunk, thigh or calf touches something (a fall indicator), shape (num_envs,)."""
+        """Trunk or a thigh touches something (a fall indicator), shape (num_envs,)."""
         self.blown_up = wp.zeros(n, dtype=wp.int32, device=d)
         """Env blew up during the last control step and was reset, shape (num_envs,)."""
         self.blowup_count = wp.zeros(n, dtype=wp.int32, device=d)

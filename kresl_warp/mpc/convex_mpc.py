@@ -9,7 +9,13 @@ mu = 0.45, stance normal force in [0.1 mg, 10 mg]. Mass and inertia are our A1 m
 (:func:`kresl_warp.mpc.rigid_body.a1_rigid_body`).
 
 Runs on the CPU: model building and condensing are vectorised over envs; the QP solves loop
-over envs in Python, one cached PIQP solver per problem shape.
+over envs in Python, one cached PIQP solver per problem shape. Multi-process workers should run
+with ``OPENBLAS_NUM_THREADS=1``.
+
+Behaviour worth knowing: the force regularisation makes the plan lean on early forces (late
+forces barely move the weighted states inside the 0.25 s horizon), so a robot at rest exactly at
+``height_des`` gets ~1.19 m g in the first step; in closed loop it settles ~11 mm above
+``height_des`` where the forces equal its weight (tests/test_mpc_qp.py).
 """
 
 from __future__ import annotations
@@ -47,10 +53,11 @@ class ConvexMPCConfig:
     """[m/s^2], as in the simulator."""
     form: str = "auto"
     """QP form: "dense" (condensed), "sparse", or "auto" (the faster one for the problem size)."""
-    dense_max_forces: int = 20
-    """"auto" uses the dense form up to this many stance (step, leg) forces over the horizon
-    (2 legs x 10 steps = 20 -> dense, trot overlaps and 4 legs -> sparse); the crossover was
-    measured with benchmarks/bench_mpc_qp.py (about even at 20, sparse 2.5x faster at 40)."""
+    dense_max_forces: int = 16
+    """"auto" uses the dense form up to this many stance (step, leg) forces over the horizon, the
+    sparse form above. Measured (benchmarks/bench_mpc_qp.py, one core): dense is faster for one
+    leg over the horizon (10 forces: 0.33 vs 0.64 ms) and 15 forces (0.50 vs 0.81 ms), sparse from
+    two legs on (20: 0.54-0.59 vs 0.64-0.68 ms; 40: 0.9-1.0 vs 2.6 ms)."""
     piqp: _qp.PIQPSettings = field(default_factory=_qp.PIQPSettings)
     """Solver tolerances."""
 
@@ -136,8 +143,8 @@ def stance_forces(
             replaced by ``contacts``. Default: ``contacts`` held over the whole horizon.
         config: MPC parameters; default :class:`ConvexMPCConfig()`.
     Returns:
-        Forces the ground applies to the feet [N], f_z > 0 in stance and exactly 0 for swing legs.
-        Shape (N, 4, 3).
+        First-step forces the ground applies to the feet [N], yaw-aligned frame; f_z > 0 in stance,
+        exactly 0 for swing legs. Shape (N, 4, 3).
     Raises:
         ValueError: on a bad shape or value. RuntimeError: if PIQP fails in both forms.
     """

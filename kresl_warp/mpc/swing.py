@@ -3,7 +3,8 @@
 Swing legs follow a Raibert-heuristic foothold: relative to the hip, in the yaw-aligned frame,
 
     p_land,xy = v_hip t_stance / 2 - k (v_hip,des - v_hip)        (k = 0.03)
-    p_land,z  = -(ride_height - foot_radius)                      (below the trunk origin)
+    p_land,z  = mean height of the stance feet (the ground under the robot; -(ride_height -
+                foot_radius) when no foot is in stance)
 
 reached from the lift-off position along a curve whose height peaks ``step_height`` above the
 higher of lift-off and touch-down at mid-swing; IK turns the reference into PD joint targets.
@@ -215,7 +216,20 @@ def swing_stance_kernel(
         v_hip = v + wp.cross(wp.vec3(0.0, 0.0, w[2]), hip)
         v_des = wp.vec3(command[i, 0], command[i, 1], 0.0) + wp.cross(wp.vec3(0.0, 0.0, command[i, 2]), hip)
         land = hip + v_hip * (0.5 * t_stance[i]) - raibert_gain * (v_des - v_hip)
-        land = wp.vec3(land[0], land[1], -(ride_height[i] - _RADIUS))
+        # touch down at the height of the feet in stance (the ground under the robot); the ride
+        # height command acts through the MPC's height target
+        z_land = -(ride_height[i] - _RADIUS)
+        n_st = float(0.0)
+        z_st = float(0.0)
+        for o in range(4):
+            if swing[i, o] == 0:
+                oj = 3 * o
+                fo = leg_fk(o, wp.vec3(joint_pos[i, oj], joint_pos[i, oj + 1], joint_pos[i, oj + 2]))
+                z_st = z_st + wp.quat_rotate(q_rp, fo)[2]
+                n_st = n_st + 1.0
+        if n_st > 0.0:
+            z_land = z_st / n_st
+        land = wp.vec3(land[0], land[1], z_land)
         s = phase[i, leg] / r_swing[i]
         ref_yaw = swing_curve(s, liftoff[i, leg], land, step_height[i])
         ref = wp.quat_rotate_inv(q_rp, ref_yaw)

@@ -1,0 +1,62 @@
+"""``kresl collect``: the MPC expert walks to random targets and logs the kernel's dataset."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from kresl_warp.cli.common import check_device, fail
+
+
+def collect(
+    targets: int = typer.Option(500, help="Targets to reach (kept segments) over all envs"),
+    envs: int = typer.Option(16, help="Parallel envs"),
+    workers: int = typer.Option(0, help="QP worker processes (0: main process)"),
+    gait: str = typer.Option("trot", help="walk | trot | bound"),
+    stance: float = typer.Option(0.2, help="Stance duration t_stance [s]"),
+    variations: str = typer.Option("none", help="none | ext (random step or ride height per target)"),
+    seed: int = typer.Option(0),
+    out: Path = typer.Option(Path("data/trot"), help="Output folder (dataset.npz + dataset.json)"),
+    device: str = typer.Option("cpu", help="Warp device: cpu or cuda:N"),
+    force: bool = typer.Option(False, "--force", help="Overwrite an existing dataset in --out"),
+) -> None:
+    """Collect the kernel's training data with the convex-MPC expert on flat ground."""
+    from kresl_warp.config import GAITS
+
+    if targets <= 0:
+        fail(f"--targets must be > 0, got {targets}")
+    if envs <= 0:
+        fail(f"--envs must be > 0, got {envs}")
+    if workers < 0:
+        fail(f"--workers must be >= 0, got {workers}")
+    if gait not in GAITS:
+        fail(f"unknown gait {gait!r}; choose one of {', '.join(GAITS)}")
+    if not stance > 0:
+        fail(f"--stance must be > 0, got {stance}")
+    if variations not in ("none", "ext"):
+        fail(f"--variations must be 'none' or 'ext', got {variations!r}")
+    if out.exists() and not out.is_dir():
+        fail(f"--out {out} is a file; give a folder")
+    if (out / "dataset.npz").exists() and not force:
+        fail(f"{out / 'dataset.npz'} exists; pass --force to overwrite it")
+    device = check_device(device)
+
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from kresl_warp.config import save_config
+    from kresl_warp.mpc.collect import CollectConfig, collect as run_collect, write_dataset
+
+    cfg = CollectConfig(targets=targets, envs=envs, workers=workers, gait=gait, t_stance=stance,
+                        variations=variations, seed=seed, device=device)
+    with Progress(TextColumn("[bold]collect"), BarColumn(), MofNCompleteColumn(), TextColumn("targets"),
+                  TimeElapsedColumn()) as bar:
+        task = bar.add_task("targets", total=targets)
+        data, stats = run_collect(cfg, progress=lambda done, total: bar.update(task, completed=done))
+    write_dataset(out, data, stats, cfg)
+    save_config(cfg, out / "collect_config.json")
+    typer.echo(
+        f"{stats.samples} samples ({stats.samples * cfg.sim.control_dt / 3600:.2f} h) from {stats.kept_segments} "
+        f"targets; {stats.falls} falls, {stats.timeouts} timeouts, {stats.blowups} blow-ups; "
+        f"{stats.wall_s:.0f} s wall -> {out}"
+    )
