@@ -44,6 +44,13 @@ def _cross(r):
     return np.array([[0, -r[2], r[1]], [r[2], 0, -r[0]], [-r[1], r[0], 0]])
 
 
+def _rodrigues(phi):
+    """Rotation matrix of the rotation vector phi."""
+    angle = np.linalg.norm(phi)
+    k = _cross(phi / angle) if angle > 0 else np.zeros((3, 3))
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * (k @ k)
+
+
 def reference_qp(rpy, v, w, feet, sched, v_des, yaw_rate, h_des, height=None, mass=M, inertia=None, mu=MU):
     """One env's QP over all 12H forces: returns (P, q, A, l, u) for OSQP (1/2 x'Px + q'x)."""
     inertia = BODY.inertia if inertia is None else inertia
@@ -79,50 +86,49 @@ def reference_qp(rpy, v, w, feet, sched, v_des, yaw_rate, h_des, height=None, ma
         aqp[13 * k : 13 * k + 13] = np.linalg.matrix_power(ad, k + 1)
         for j in range(k + 1):
             bqp[13 * k : 13 * k + 13, 12 * j : 12 * j + 12] = np.linalg.matrix_power(ad, k - j) @ bd
-    qbig = np.diag(np.tile(Q, H))
-    p = 2 * bqp.T @ qbig @ bqp + ALPHA * np.eye(12 * H)
-    q = 2 * bqp.T @ qbig @ (aqp @ x0 - xref.ravel())
+    qd = np.tile(Q, H)
+    # einsum, not BLAS: multithreaded gemm crawls on a busy test machine
+    p = 2 * np.einsum("ki,k,kj->ij", bqp, qd, bqp) + ALPHA * np.eye(12 * H)
+    q = 2 * np.einsum("ki,k->i", bqp, qd * (aqp @ x0 - xref.ravel()))
 
     rows, lo, hi = [], [], []
+
+    def add(coeffs, lower, upper):
+        row = np.zeros(12 * H)
+        for idx, val in coeffs:
+            row[idx] = val
+        rows.append(row)
+        lo.append(lower)
+        hi.append(upper)
+
     for k in range(H):
         for leg in range(4):
-            on = bool(sched[k, leg])
             col = 12 * k + 3 * leg
-            for sx, ax in ((1, 0), (-1, 0), (1, 1), (-1, 1)):  # mu fz -+ f_xy >= 0
-                row = np.zeros(12 * H)
-                row[col + ax] = -sx
-                row[col + 2] = mu[leg]
-                rows.append(row)
-                lo.append(0.0)
-                hi.append(np.inf)
-            row = np.zeros(12 * H)
-            row[col + 2] = 1
-            rows.append(row)
-            lo.append(0.1 * mass * G if on else 0.0)
-            hi.append(10 * mass * G if on else 0.0)
-            for ax in (0, 1):  # swing: tangential forces pinned to zero too
-                if not on:
-                    row = np.zeros(12 * H)
-                    row[col + ax] = 1
-                    rows.append(row)
-                    lo.append(0.0)
-                    hi.append(0.0)
+            if sched[k, leg]:
+                for sx, ax in ((1, 0), (-1, 0), (1, 1), (-1, 1)):  # mu fz -+ f_xy >= 0
+                    add([(col + ax, -sx), (col + 2, mu[leg])], 0.0, np.inf)
+                add([(col + 2, 1.0)], 0.1 * mass * G, 10 * mass * G)
+            else:  # swing: all three components pinned to zero
+                for ax in range(3):
+                    add([(col + ax, 1.0)], 0.0, 0.0)
     return p, q, np.array(rows), np.array(lo), np.array(hi)
 
 
 def osqp_solve(p, q, a, lo, hi):
-    """Tight OSQP solve; asserts the KKT residuals of its solution are small. Returns x."""
+    """Tight OSQP solve, polished (exact on the detected active set); asserts that polishing
+    succeeded and that the KKT residuals of its solution are small. Returns x."""
     import osqp
 
     solver = osqp.OSQP()
     solver.setup(
         sp.csc_matrix(np.triu(p)), q, sp.csc_matrix(a), lo, np.minimum(hi, 1e20),
-        eps_abs=1e-10, eps_rel=1e-10, max_iter=200000, polishing=True, verbose=False,
+        eps_abs=1e-9, eps_rel=1e-9, max_iter=200000, polishing=True, verbose=False,
         polish_refine_iter=10,
     )
     res = solver.solve(raise_error=False)
     x, y = res.x, res.y
     assert res.info.status_val == 1, res.info.status
+    assert res.info.status_polish == 1, "OSQP polishing failed"
     # KKT: stationarity, primal feasibility, dual sign consistency, complementarity
     scale = max(1.0, np.abs(q).max())
     assert np.abs(p @ x + q + a.T @ y).max() <= 1e-6 * scale
@@ -281,7 +287,7 @@ def test_standing_robot_carries_its_weight():
             v = v + 1e-3 * (f.sum(axis=0) / M - np.array([0, 0, G]))
             w = w + 1e-3 * np.linalg.solve(i_w, np.cross(r, f).sum(axis=0) - np.cross(w, i_w @ w))
             p = p + 1e-3 * v
-            rot = scipy.linalg.expm(_cross(w) * 1e-3) @ rot
+            rot = _rodrigues(w * 1e-3) @ rot
     assert np.abs(v).max() < 1e-3 and np.abs(w).max() < 1e-2
     assert f[:, 2].sum() == pytest.approx(M * G, rel=0.01)
     assert abs(p[2] + NOMINAL_Z) < 0.02  # settles within 2 cm of the desired height

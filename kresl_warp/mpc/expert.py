@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import multiprocessing as mp
+import os
 
 import numpy as np
 import warp as wp
@@ -73,6 +74,9 @@ class QPPool:
         self.workers = int(workers)
         self._pool = None
         if self.workers > 1:
+            # one BLAS thread per worker: multithreaded BLAS in every worker oversubscribes the cores
+            os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+            os.environ.setdefault("OMP_NUM_THREADS", "1")
             ctx = mp.get_context("spawn")
             self._pool = cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
 
