@@ -181,6 +181,7 @@ class World:
     ):
         import newton
 
+        wp.config.quiet = True  # importing newton can turn Warp's module-load messages back on
         self.cfg = cfg = cfg or SimConfig()
         self.pd = pd or PDConfig()
         self.push_cfg = push or PushConfig()

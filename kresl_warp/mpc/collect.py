@@ -121,7 +121,7 @@ def collect(cfg: CollectConfig, progress=None) -> tuple[dict[str, np.ndarray], C
     try:
         while stats.kept_segments < cfg.targets:
             pack = expert.step()
-            labels = expert.labels.numpy()
+            labels = expert.labels.numpy().copy()  # on cpu, .numpy() aliases the device array
             body = world.body_contact.numpy().astype(bool)
             stats.control_steps += 1
             rows["v_cmd"].append(pack[:, sw.OFF_CMD : sw.OFF_CMD + 2].copy())

@@ -214,7 +214,7 @@ class MPCExpert:
     def step(self) -> np.ndarray:
         """One control step; returns the packed QP inputs (host copy) it acted on."""
         self._pre()
-        pack = self.pack.numpy()
+        pack = self.pack.numpy().copy()  # on cpu, .numpy() aliases the device array
         self.forces.assign(self.qp(pack).astype(np.float32))
         self.world.step()
         self._post()
