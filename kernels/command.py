@@ -19,7 +19,9 @@ The yaw rate is proportional to the heading error near the goal heading. Away fr
 is also capped by the braking law ``sqrt(2 a e)``: at the rate limit the yaw rate can only ramp at
 ``max_delta / update_period`` (0.1 rad/s^2), so a purely proportional law would overshoot by
 radians. ``yaw_brake`` is half that ramp rate, so the yaw rate can always be brought to zero by the
-time the heading error closes. The cos^2 weight keeps the robot turning almost on the spot toward
+time the heading error closes; it also means the chase law tops out at
+``sqrt(2 yaw_brake pi)`` ~ 0.56 rad/s, inside the pi/4 clamp (raise ``yaw_brake`` toward the
+ramp rate to use more of it, at the price of some overshoot). The cos^2 weight keeps the robot turning almost on the spot toward
 a target behind or beside it, and lets it speed up smoothly as the target comes into view. The
 lateral term strafes toward the target while the heading is still closing. The desired command is
 then rate-limited: ``cmd += clamp(cmd* - cmd, +-max_delta)``. It lands exactly on ``cmd*`` when
@@ -33,6 +35,11 @@ module):
 Quaternions are in Newton's / Warp's ``(x, y, z, w)`` order.
 
 All kernels are allocation-free and host-sync-free: safe inside a captured control step.
+
+Success criteria (tests/test_command.py): matches its NumPy twin; never leaves its clamps or
+rate limit over long random runs; turns the short way toward a target behind without backing
+away; an ideal base driven by it reaches every random target within the bound derived there
+(~26 s from rest; ~15 s observed).
 
 Runs: ``python -m pytest tests/test_command.py -q``.
 """
