@@ -49,10 +49,21 @@ def collect(
 
     cfg = CollectConfig(targets=targets, envs=envs, workers=workers, gait=gait, t_stance=stance,
                         variations=variations, seed=seed, device=device)
+    import sys
+    import time
+
+    t0, last = time.perf_counter(), [-1]
+
+    def report(done: int, total: int) -> None:
+        bar.update(task, completed=done)
+        if not sys.stderr.isatty() and done // 25 != last[0]:  # a plain log line where no bar shows
+            last[0] = done // 25
+            typer.echo(f"collect: {done}/{total} targets, {time.perf_counter() - t0:.0f} s", err=True)
+
     with Progress(TextColumn("[bold]collect"), BarColumn(), MofNCompleteColumn(), TextColumn("targets"),
                   TimeElapsedColumn()) as bar:
         task = bar.add_task("targets", total=targets)
-        data, stats = run_collect(cfg, progress=lambda done, total: bar.update(task, completed=done))
+        data, stats = run_collect(cfg, progress=report)
     write_dataset(out, data, stats, cfg)
     save_config(cfg, out / "collect_config.json")
     typer.echo(

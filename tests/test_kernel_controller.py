@@ -1,0 +1,53 @@
+"""The kernel controller: the Warp evaluation of the kernel MLP matches torch for every variant,
+and the controller's launches fill PD targets that IK maps back onto the kernel's foot targets."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from kresl_warp.config import SimConfig
+from kresl_warp.kernel.controller import KernelController
+from kresl_warp.kernel.model import KernelMLP
+from kresl_warp.kinematics import foot_positions
+from kresl_warp.sim import World
+
+
+def _random_kernel(variant: str, seed: int = 0) -> KernelMLP:
+    torch.manual_seed(seed)
+    model = KernelMLP(variant, hidden=32, depth=2)
+    with torch.no_grad():
+        model.in_mean.uniform_(-0.1, 0.1)
+        model.in_std.uniform_(0.5, 2.0)
+        # outputs around the stand footholds so IK stays in the workspace
+        stand = torch.tensor(foot_positions(np.tile([0.0, 0.9, -1.8], 4)).reshape(-1), dtype=torch.float32)
+        model.out_mean.copy_(stand if variant != "ind" else stand[:3])
+        model.out_std.fill_(0.01)
+    return model.eval()
+
+
+@pytest.mark.parametrize("variant", ["base", "ind", "ext"])
+def test_warp_mlp_matches_torch(variant, device):
+    n = 5
+    model = _random_kernel(variant)
+    world = World(SimConfig(num_envs=n, device=device))
+    ctrl = KernelController(world, model, gait="trot")
+    rng = np.random.default_rng(1)
+    cmd = rng.uniform(-0.3, 0.3, (n, 3)).astype(np.float32)
+    ctrl.set_command(cmd)
+    ctrl.step_height.assign(rng.uniform(0.05, 0.18, n).astype(np.float32))
+    ctrl.ride_height.assign(rng.uniform(0.18, 0.28, n).astype(np.float32))
+    for _ in range(7):
+        world.step()
+    feet = ctrl.feet.numpy()
+    with torch.no_grad():
+        ref = model(torch.tensor(cmd[:, :2]), torch.tensor(cmd[:, 2]), torch.tensor(ctrl.phase_norm.numpy()),
+                    torch.tensor(ctrl.step_height.numpy()), torch.tensor(ctrl.ride_height.numpy())).numpy()
+    np.testing.assert_allclose(feet, ref, atol=1e-5)
+    # IK of the kernel's targets: FK of the PD targets gives the reachable targets back
+    ok = ~ctrl.unreachable.numpy().astype(bool)
+    if variant != "ind":  # (the random ind kernel puts every leg near FR's foothold)
+        assert ok.all()
+    fk = foot_positions(world.q_target.numpy()).reshape(n, 4, 3)
+    np.testing.assert_allclose(fk[ok], feet.reshape(n, 4, 3)[ok], atol=1e-4)
