@@ -1,0 +1,82 @@
+"""``kresl fit-kernel``: fit the kernel MLP (base | ind | ext) on a ``kresl collect`` dataset.
+
+Writes ``--out/kernel.pt`` (best-validation checkpoint), ``fit_config.json``, ``metrics.json``,
+``loss_curve.png``, ``tb/`` and ``summary.json`` (see ``kresl_warp.kernel.fit``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from kresl_warp.cli.common import fail, run_guarded
+
+STUDIES = ("targets",)
+
+
+def fit_kernel(
+    variant: str = typer.Option("base", help="Kernel variant: base | ind | ext"),
+    data: Path = typer.Option(..., help="Dataset folder written by `kresl collect` (dataset.npz + dataset.json)"),
+    out: Path = typer.Option(..., help="Output folder (refused if it exists, unless --force)"),
+    epochs: int = typer.Option(50, help="Training epochs per fit"),
+    seed: int = typer.Option(0, help="First training seed (init, dropout, batch order)"),
+    seeds: int = typer.Option(1, help="Fits with seeds seed..seed+N-1; reports mean ± std of the best val L1"),
+    tune: int = typer.Option(0, help="Optuna trials (LR, decay, width, depth, dropout) before the final fit; 0: off"),
+    study: str | None = typer.Option(None, help="'targets': val L1 for 10/25/50/100/200/400 training targets"),
+    device: str = typer.Option("cpu", help="torch device: cpu or cuda:N"),
+    force: bool = typer.Option(False, "--force", help="Write into an existing --out"),
+) -> None:
+    """Fit the kernel (4x256 MLP, L1, batch 200, Adam 0.0024 decaying to 0.7x) on MPC data and
+    keep the best-validation checkpoint; validation holds out whole targets (segments)."""
+    from kresl_warp.kernel.model import VARIANTS
+
+    if variant not in VARIANTS:
+        fail(f"unknown kernel variant {variant!r}; choose one of {', '.join(VARIANTS)}")
+    if epochs <= 0:
+        fail(f"--epochs must be > 0, got {epochs}")
+    if seeds <= 0:
+        fail(f"--seeds must be > 0, got {seeds}")
+    if tune < 0:
+        fail(f"--tune must be >= 0, got {tune}")
+    if study is not None and study not in STUDIES:
+        fail(f"unknown --study {study!r}; choose one of {', '.join(STUDIES)}")
+    if tune and study:
+        fail("--tune and --study cannot be combined")
+    if out.exists() and not out.is_dir():
+        fail(f"--out {out} exists and is not a folder")
+    if out.exists() and not force:
+        fail(f"{out} exists; pass --force to overwrite it")
+    run_guarded(_run, variant, data, out, epochs, seed, seeds, tune, study, device)
+
+
+def _run(variant, data, out, epochs, seed, seeds, tune, study, device) -> None:
+    from rich.console import Console
+
+    from kresl_warp.kernel import fit as kfit
+    from kresl_warp.kernel.dataset import load_dataset
+    from kresl_warp.kernel.model import resolve_device
+
+    resolve_device(device)
+    if tune:
+        kfit.require_optuna()
+    ds = load_dataset(data)
+    cfg = kfit.FitConfig(variant=variant, epochs=epochs, seed=seed, device=device, data=str(data))
+    cfg.check()
+    console = Console(stderr=True)
+    if study == "targets":
+        kfit.targets_study_sizes(ds, cfg)  # refuse before writing anything
+        table = kfit.run_targets_study(cfg, ds, out, seeds, progress=True)
+        for row in table:
+            typer.echo(f"{row['targets']:>4} targets: val L1 {row['mean_val_l1']:.3e} ± {row['std_val_l1']:.1e} m")
+        typer.echo(f"wrote {out / 'study_targets.md'}")
+        return
+    if tune:
+        cfg, report = kfit.tune(cfg, ds, out, tune, log=lambda m: console.print(m, highlight=False))
+        typer.echo(f"tune: best val L1 {report['best_value']:.3e} m with {report['best_params']}")
+    s = kfit.fit_seeds(cfg, ds, out, seeds, progress=True)
+    spread = f" ± {s['std']:.1e}" if seeds > 1 else ""
+    typer.echo(
+        f"kernel-{variant}: best val L1 {s['mean']:.3e}{spread} m over {seeds} seed(s) "
+        f"(paper {s['paper_val_l1']:.1e}); {s['samples_per_s']:,.0f} samples/s -> {out / 'kernel.pt'}"
+    )

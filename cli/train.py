@@ -1,0 +1,91 @@
+"""``kresl train``: PPO residual on top of the frozen kernel (see ``kresl_warp/train.py``)."""
+
+from __future__ import annotations
+
+import shlex
+from pathlib import Path
+
+import typer
+
+from kresl_warp.cli.common import BadInput, check_device, fail
+
+
+def _auto_device() -> str:
+    import torch
+    import warp as wp
+
+    wp.config.quiet = True
+    return "cuda:0" if wp.is_cuda_available() and torch.cuda.is_available() else "cpu"
+
+
+def train(
+    kernel: Path = typer.Option(None, "--kernel", help="Frozen kernel file (kresl fit-kernel output, or a "
+                                "TorchScript prior); on --resume defaults to the run's own"),
+    steps: str = typer.Option(None, "--steps", help="Environment steps to train for, e.g. 20M, 500k (default 20M)"),
+    envs: int = typer.Option(None, "--envs", help="Parallel envs (default: paper 16, fast 4096)"),
+    device: str = typer.Option(None, "--device", help="Warp device: cpu or cuda:N (default: cuda:0 when present)"),
+    seed: int = typer.Option(None, "--seed", help="Random seed (default 0)"),
+    out: Path = typer.Option(..., "--out", help="Run directory (new or empty; or an existing run with --resume)"),
+    resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its checkpoint"),
+    preset: str = typer.Option(None, "--preset", help="paper (the SPEC's PPO numbers) or fast (GPU-scaled); "
+                               "default fast"),
+    terrain: str = typer.Option(None, "--terrain", help="Training terrain (default training_mix)"),
+) -> None:
+    """Train the residual agent with PPO (rsl-rl-lib): TensorBoard logs, atomic checkpoints,
+    Ctrl-C saves, --resume continues; ONNX + TorchScript policy and a learning curve at the end."""
+    from kresl_warp import train as tr
+
+    try:
+        if envs is not None and envs <= 0:
+            raise BadInput(f"--envs must be > 0, got {envs}")
+        total = tr.parse_steps(steps) if steps is not None else None
+        if preset is not None and preset not in tr.PRESETS:
+            raise BadInput(f"unknown preset {preset!r}; choose one of {', '.join(tr.PRESETS)}")
+        if terrain is not None:
+            from kresl_warp.terrains.registry import make_terrain
+
+            make_terrain(terrain)
+        dev = check_device(device if device is not None else _auto_device())
+        if dev.startswith("cuda"):
+            import torch
+
+            if not torch.cuda.is_available():
+                raise BadInput(f"torch on this machine has no CUDA, so --device {dev} cannot run the policy")
+        tr.check_run_dir(out, resume)
+        if resume:
+            cfg = tr.load_train_config(out / tr.CONFIG)
+            for flag, given, saved in (("--envs", envs, cfg.num_envs), ("--seed", seed, cfg.seed),
+                                       ("--preset", preset, cfg.preset), ("--terrain", terrain, cfg.env.terrain)):
+                if given is not None and given != saved:
+                    raise BadInput(f"--resume: {flag} {given} differs from the run's {saved}; start a new run instead")
+            if total is not None:
+                cfg.total_steps = total
+            cfg.env.sim.device = dev
+            if kernel is None:
+                kernel = Path(cfg.kernel)
+        else:
+            if kernel is None:
+                raise BadInput("--kernel is required (the frozen kernel file)")
+            cfg = tr.preset_config(preset or "fast", num_envs=envs, device=dev, seed=seed or 0,
+                                   total_steps=total or 20_000_000, terrain=terrain or "training_mix")
+        import warp as wp
+
+        from kresl_warp.envs.prior import load_prior
+
+        prior = load_prior(kernel, str(wp.device_to_torch(dev)))
+        cfg.kernel = str(Path(kernel).resolve())
+    except BadInput as exc:
+        fail(str(exc))
+
+    words = ["kresl", "train", "--kernel", cfg.kernel, "--steps", str(cfg.total_steps), "--envs", str(cfg.num_envs),
+             "--device", dev, "--seed", str(cfg.seed), "--out", str(out), "--preset", cfg.preset,
+             "--terrain", cfg.env.terrain] + (["--resume"] if resume else [])
+    typer.echo(tr.config_summary(cfg), err=True)
+    trainer = tr.Trainer(cfg, out, prior, resume=resume, command=shlex.join(words),
+                         log=lambda line: typer.echo(line, err=True))
+    result = trainer.run()
+    if result.interrupted:
+        typer.echo(f"interrupted: checkpoint saved at iteration {result.iteration} in {out}", err=True)
+        raise typer.Exit(code=130)
+    typer.echo(f"done: {result.iteration} iterations, {result.env_steps:,} env steps; policy.onnx, policy.pt and "
+               f"learning_curve.png in {out}", err=True)

@@ -1,0 +1,119 @@
+"""The residual agent's observation (SPEC "Residual agent", paper Table "state features"): 54 floats.
+
+| slice   | name          | n  | what                                                                   |
+|---------|---------------|----|------------------------------------------------------------------------|
+| 0:3     | base_lin_vel  | 3  | trunk COM linear velocity in the base frame [m/s]                      |
+| 3:6     | base_ang_vel  | 3  | trunk angular velocity in the base frame [rad/s]                       |
+| 6:8     | v_cmd         | 2  | commanded (vx, vy), heading frame [m/s]                                |
+| 8:9     | yaw_cmd       | 1  | commanded yaw rate [rad/s]                                             |
+| 9:21    | q             | 12 | joint angles [rad], FR(hip, thigh, calf), FL, RR, RL                   |
+| 21:33   | qd            | 12 | joint velocities [rad/s]                                               |
+| 33:36   | com           | 3  | trunk origin relative to the centroid of the four feet, heading frame [m] |
+| 36:37   | pitch         | 1  | trunk pitch [rad] (Z-Y-X Euler)                                        |
+| 37:38   | roll          | 1  | trunk roll [rad]                                                       |
+| 38:42   | foot_contact  | 4  | 1 where the foot touches something, FR, FL, RR, RL                     |
+| 42:54   | residual      | 12 | low-pass-filtered residual applied this step [m] (delta A^lpf_t-1) |
+
+"CoM position" (the paper does not say in which frame) is the trunk origin seen from the support:
+the mean of the four feet (FK of q) subtracted, the vector rotated into the heading frame (yaw
+removed, roll and pitch kept). Its z is the height of the trunk above its feet (~0.27 m standing),
+its x, y the offset of the trunk over the support polygon: bounded, and the same on any terrain,
+unlike a world position. Just-reset envs report no foot contact (they start in the air).
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from kresl_warp.kernels.ik import leg_fk
+from kresl_warp.kernels.reward import heading_planar, quat_heading, quat_pitch, quat_roll
+
+OBS_TERMS = (
+    ("base_lin_vel", 3),
+    ("base_ang_vel", 3),
+    ("v_cmd", 2),
+    ("yaw_cmd", 1),
+    ("q", 12),
+    ("qd", 12),
+    ("com", 3),
+    ("pitch", 1),
+    ("roll", 1),
+    ("foot_contact", 4),
+    ("residual", 12),
+)
+"""Observation terms in order, with their sizes."""
+
+OBS_DIM = sum(n for _, n in OBS_TERMS)
+"""Observation size (54)."""
+
+
+def obs_slices() -> dict[str, slice]:
+    """Name -> column slice of each term in the observation."""
+    out, k = {}, 0
+    for name, n in OBS_TERMS:
+        out[name] = slice(k, k + n)
+        k += n
+    return out
+
+
+@wp.func
+def support_relative_com(q_rot: wp.quat, joints: wp.array2d(dtype=float), i: int) -> wp.vec3:
+    """Trunk origin minus the feet centroid, in the heading frame [m]."""
+    c = wp.vec3(0.0)
+    for leg in range(4):
+        j = 3 * leg
+        c = c + leg_fk(leg, wp.vec3(joints[i, j], joints[i, j + 1], joints[i, j + 2]))
+    rel = wp.quat_rotate(q_rot, -0.25 * c)
+    xy = heading_planar(rel, quat_heading(q_rot))
+    return wp.vec3(xy[0], xy[1], rel[2])
+
+
+@wp.kernel
+def observation_kernel(
+    root_tf: wp.array(dtype=wp.transform),
+    root_vel: wp.array(dtype=wp.spatial_vector),
+    command: wp.array2d(dtype=float),
+    joint_pos: wp.array2d(dtype=float),
+    joint_vel: wp.array2d(dtype=float),
+    foot_contact: wp.array2d(dtype=wp.int32),
+    fresh: wp.array(dtype=wp.int32),
+    r_lpf: wp.array2d(dtype=float),
+    obs: wp.array2d(dtype=float),
+):
+    """Assemble the observation. Launch with ``dim=num_envs``.
+
+    Args:
+        root_tf: trunk pose (world). Shape: (num_envs,)
+        root_vel: trunk (linear, angular) velocity, world frame. Shape: (num_envs,)
+        command: ``(vx, vy, yaw_rate)``. Shape: (num_envs, 3)
+        joint_pos, joint_vel: q, qd (strided views are fine). Shape: (num_envs, 12)
+        foot_contact: foot contact flags. Shape: (num_envs, 4), int32
+        fresh: 1 for envs reset this step (their contacts read 0). Shape: (num_envs,), int32
+        r_lpf: filtered residual [m]. Shape: (num_envs, 12)
+        obs: out. Shape: (num_envs, 54)
+    """
+    i = wp.tid()
+    rot = wp.transform_get_rotation(root_tf[i])
+    vb = wp.quat_rotate_inv(rot, wp.spatial_top(root_vel[i]))
+    wb = wp.quat_rotate_inv(rot, wp.spatial_bottom(root_vel[i]))
+    for k in range(3):
+        obs[i, k] = vb[k]
+        obs[i, 3 + k] = wb[k]
+    obs[i, 6] = command[i, 0]
+    obs[i, 7] = command[i, 1]
+    obs[i, 8] = command[i, 2]
+    for j in range(12):
+        obs[i, 9 + j] = joint_pos[i, j]
+        obs[i, 21 + j] = joint_vel[i, j]
+    com = support_relative_com(rot, joint_pos, i)
+    for k in range(3):
+        obs[i, 33 + k] = com[k]
+    obs[i, 36] = quat_pitch(rot)
+    obs[i, 37] = quat_roll(rot)
+    for leg in range(4):
+        c = 0.0
+        if fresh[i] == 0 and foot_contact[i, leg] != 0:
+            c = 1.0
+        obs[i, 38 + leg] = c
+    for j in range(12):
+        obs[i, 42 + j] = r_lpf[i, j]

@@ -1,0 +1,122 @@
+"""The frozen kernel (foot-target prior) as the residual environment sees it.
+
+A prior is any torch module with the kernel MLP's signature::
+
+    forward(v_cmd (B, 2), yaw_cmd (B,), phase_norm (B, 4), step_height (B,), ride_height (B,))
+        -> feet (B, 12)        trunk-frame foot targets [m], xyz per leg FR, FL, RR, RL
+
+:func:`load_prior` reads one from disk (a ``kresl fit-kernel`` checkpoint through the kernel
+package's ``load_kernel``, or a TorchScript file); :class:`NominalPrior` is a stand-in for tests
+and smoke runs (nominal stand footholds, swing feet lifted by a half sine, stride along the
+command). The environment
+calls the prior under ``torch.no_grad`` and never trains it.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from kresl_warp.cli.common import BadInput
+from kresl_warp.config import STAND_Q
+
+
+class NominalPrior(nn.Module):
+    """Stand-in kernel: stepping in place around the nominal stand footholds.
+
+    Stance feet sit at the stand pose's footholds shifted by ``(1 - 2 s) * stride / 2`` along the
+    commanded planar velocity (``s`` = stance progress); swing feet move forward from ``-stride/2``
+    to ``+stride/2`` and are lifted by ``step_height * sin(pi s)``. The yaw command is ignored.
+    TorchScript-able (``torch.jit.script(NominalPrior())``).
+    """
+
+    def __init__(self, t_stance: float = 0.2):
+        super().__init__()
+        from kresl_warp.kinematics import foot_positions
+
+        feet = foot_positions(np.tile(np.asarray(STAND_Q, np.float32), 4)).reshape(4, 3)
+        self.register_buffer("nominal", torch.as_tensor(feet, dtype=torch.float32))
+        """Stand footholds in the trunk frame [m]. Shape: (4, 3)."""
+        self.t_stance = float(t_stance)
+
+    def forward(
+        self,
+        v_cmd: torch.Tensor,
+        yaw_cmd: torch.Tensor,
+        phase_norm: torch.Tensor,
+        step_height: torch.Tensor,
+        ride_height: torch.Tensor,
+    ) -> torch.Tensor:
+        b = phase_norm.shape[0]
+        swing = phase_norm >= 1.0  # (B, 4)
+        s_swing = (phase_norm - 1.0).clamp(0.0, 1.0)
+        s_stance = phase_norm.clamp(0.0, 1.0)
+        shift = torch.where(swing, 2.0 * s_swing - 1.0, 1.0 - 2.0 * s_stance)  # (B, 4) in [-1, 1]
+        half_stride = 0.5 * self.t_stance * v_cmd  # (B, 2)
+        lift = torch.where(swing, step_height.unsqueeze(1) * torch.sin(math.pi * s_swing), torch.zeros_like(s_swing))
+        dx = shift * half_stride[:, 0:1]
+        dy = shift * half_stride[:, 1:2]
+        delta = torch.stack([dx, dy, lift], dim=2)  # (B, 4, 3)
+        return (self.nominal.unsqueeze(0) + delta).reshape(b, 12)
+
+
+def check_prior(prior: nn.Module, device: str) -> None:
+    """Call ``prior`` once on a batch of two; raise :class:`BadInput` unless it returns (2, 12)."""
+    dev = torch.device(device)
+    z = torch.zeros(2, device=dev)
+    try:
+        with torch.no_grad():
+            out = prior(torch.zeros(2, 2, device=dev), z, torch.full((2, 4), 0.5, device=dev), z + 0.1, z + 0.24)
+    except Exception as exc:  # a foreign module: any failure is bad input
+        sig = "(v_cmd, yaw_cmd, phase_norm, step_height, ride_height)"
+        raise BadInput(f"the kernel does not take {sig}: {exc}") from None
+    if not isinstance(out, torch.Tensor) or tuple(out.shape) != (2, 12):
+        shape = tuple(out.shape) if isinstance(out, torch.Tensor) else type(out).__name__
+        raise BadInput(f"the kernel must return foot targets of shape (B, 12), got {shape}")
+
+
+def _is_torchscript(path: Path) -> bool:
+    """A TorchScript archive is a zip holding ``<name>/constants.pkl`` and ``<name>/code/``."""
+    import zipfile
+
+    if not zipfile.is_zipfile(path):
+        return False
+    with zipfile.ZipFile(path) as z:
+        return any(n.endswith("/constants.pkl") for n in z.namelist())
+
+
+def load_prior(path: str | Path, device: str) -> nn.Module:
+    """Load a frozen kernel from ``path`` onto torch ``device``, in eval mode, checked.
+
+    A TorchScript archive (e.g. ``torch.jit.script(NominalPrior()).save(path)``) is loaded with
+    ``torch.jit.load``; anything else goes to the kernel package's
+    ``kresl_warp.kernel.model.load_kernel`` (``kresl fit-kernel`` checkpoints).
+
+    Raises:
+        BadInput: the file is missing, unreadable or foreign, or the module has the wrong signature.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise BadInput(f"kernel file {path} not found")
+    if _is_torchscript(path):
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", DeprecationWarning)
+                prior = torch.jit.load(str(path), map_location=device)
+        except Exception as exc:
+            first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise BadInput(f"{path} is not a loadable TorchScript kernel ({first})") from None
+    else:
+        from kresl_warp.kernel.model import load_kernel
+
+        prior = load_kernel(str(path), device)
+    prior = prior.to(device).eval()
+    for p in prior.parameters():
+        p.requires_grad_(False)
+    check_prior(prior, device)
+    return prior

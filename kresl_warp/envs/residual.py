@@ -1,0 +1,368 @@
+"""The residual-learning environment: rsl-rl-lib's ``VecEnv`` over the batched world.
+
+Per 200 Hz step, for every env at once (SPEC "Residual agent"):
+
+    obs_t --policy--> a_t (12)                                    torch, on the device
+    r = clip(0.05 a_t, +-0.05 m) -> LPF -> + kernel(v_cmd, yaw_cmd, phase) -> IK -> PD targets
+    5 x (PD + push + physics at 1 kHz)                             world graph (Warp)
+    falls / time-outs / target reached -> reward -> statistics -> reset finished episodes
+    (random tile of the training mix, heading, target) -> new targets -> command generator
+    -> gait clock -> obs_t+1                                       post graph (Warp)
+
+The frozen kernel is a torch module, called between the two graph replays on the same stream.
+Observations, rewards, done flags and statistics live in Warp arrays read through zero-copy torch
+views; nothing syncs with the host during a step. ``step`` returns fresh copies (rsl-rl keeps
+the observation of step t while step t+1 runs), made on the device.
+
+On CUDA every Warp launch and graph replay of the env goes to one torch stream (through
+``wp.stream_from_torch``): torch's current stream when the env is built, or a new stream when
+that is the legacy default stream (graphs cannot be captured on it); it also becomes Warp's
+current stream on the device. When the caller's torch stream differs, ``step`` orders the two
+with stream waits, not host syncs (``kresl train`` runs everything on the env's stream).
+
+Episodes last 60 s; a fall, a time-out or a blow-up ends one (``FallConfig`` documents the fall
+test). Success, targets per episode, falls and every reward term are summed per env on the
+device and read once per PPO iteration with :meth:`ResidualEnv.pop_stats`.
+
+Success criteria (tests/test_envs.py): the reward kernel matches its NumPy twin; an env with the
+stand-in kernel steps on the CPU with finite observations, falls are detected and reset, reached
+targets pay the bonus and get redrawn.
+
+Runs: ``python -m pytest tests/test_envs.py -q``
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+
+import numpy as np
+import torch
+import warp as wp
+from rsl_rl.env import VecEnv
+from tensordict import TensorDict
+
+from kresl_warp.config import NUM_JOINTS, gait, to_dict
+from kresl_warp.envs import episode as ep
+from kresl_warp.envs.config import ResidualEnvConfig
+from kresl_warp.envs.observation import OBS_DIM, observation_kernel
+from kresl_warp.kernels import command as cmd_k
+from kresl_warp.kernels import gait as gait_k
+from kresl_warp.kernels.lpf import lpf_reset
+from kresl_warp.kernels.reward import NUM_TERMS, reward_kernel, reward_params
+
+
+def make_terrain_for(cfg: ResidualEnvConfig):
+    """The terrain object of ``cfg.terrain`` (``None`` for ``flat``: the world's ground plane)."""
+    if cfg.terrain == "flat" and not cfg.terrain_overrides:
+        return None
+    from kresl_warp.terrains.registry import make_terrain
+
+    return make_terrain(cfg.terrain, cfg.terrain_overrides)
+
+
+class ResidualEnv(VecEnv):
+    """N A1s driven by a frozen kernel plus a learned foot-position residual.
+
+    Args:
+        cfg: environment configuration (``cfg.sim.num_envs`` envs on ``cfg.sim.device``).
+        prior: the frozen kernel (see :mod:`kresl_warp.envs.prior`), on the matching torch device.
+        terrain: a terrain object overriding ``cfg.terrain`` (``None``: build ``cfg.terrain``).
+    """
+
+    num_actions = NUM_JOINTS
+    """12 foot-position residuals (xyz per leg, trunk frame), in units of ``cfg.action_scale``."""
+    num_obs = OBS_DIM
+    """54, see :mod:`kresl_warp.envs.observation`."""
+
+    def __init__(self, cfg: ResidualEnvConfig, prior: torch.nn.Module, terrain=None):
+        from kresl_warp.sim import World
+
+        self.env_cfg = cfg
+        self.cfg = to_dict(cfg)
+        """Configuration as a plain dict (rsl-rl's ``VecEnv.cfg``)."""
+        self.num_envs = n = cfg.sim.num_envs
+        self.max_episode_length = cfg.max_episode_steps
+        self.wp_device = d = wp.get_device(cfg.sim.device)
+        self.device = str(wp.device_to_torch(d))
+        """Torch device of every tensor the env hands out."""
+        self.prior = prior
+        if terrain is None:
+            terrain = make_terrain_for(cfg)
+        self.terrain = terrain
+        self._setup_streams()
+
+        with self._on_stream():
+            self.world = World(cfg.sim, cfg.pd, cfg.push, terrain=terrain)
+            self._allocate()
+            self.world.control_hooks.append(self._control_hook)
+            self._capture()
+            self.reset()
+
+    # ------------------------------------------------------------------ setup
+    def _allocate(self) -> None:
+        cfg, n, d = self.env_cfg, self.num_envs, self.wp_device
+        z = wp.zeros
+        # action path
+        self.actions = z((n, NUM_JOINTS), dtype=float, device=d)
+        """Policy actions of this step. Shape: (num_envs, 12)."""
+        self.prior_feet = z((n, NUM_JOINTS), dtype=float, device=d)
+        """The kernel's foot targets [m], trunk frame. Shape: (num_envs, 12)."""
+        self.r_lpf = z((n, NUM_JOINTS), dtype=float, device=d)
+        """Filtered residual [m]. Shape: (num_envs, 12)."""
+        self.feet = z((n, NUM_JOINTS), dtype=float, device=d)
+        """Final foot targets [m] (kernel + residual). Shape: (num_envs, 12)."""
+        self.unreachable = z((n, 4), dtype=wp.int32, device=d)
+        # gait and command
+        g = gait(cfg.gait, t_stance=cfg.t_stance)
+        self.theta, self.t_stance, self.r_swing = gait_k.gait_arrays(g, n, d)
+        self.gait_t = z(n, dtype=float, device=d)
+        self.phase = z((n, 4), dtype=float, device=d)
+        self.phase_norm = z((n, 4), dtype=float, device=d)
+        """Normalised leg phases (kernel input). Shape: (num_envs, 4)."""
+        self.swing = z((n, 4), dtype=wp.int32, device=d)
+        self.command = z((n, 3), dtype=float, device=d)
+        """``(vx, vy, yaw_rate)`` in the heading frame. Shape: (num_envs, 3)."""
+        self.cmd_params = cmd_k.command_params(cfg.command, control_dt=cfg.sim.control_dt)
+        self.cmd_phase = z(n, dtype=wp.int32, device=d)
+        self.cmd_distance = z(n, dtype=float, device=d)
+        self.cmd_reached = z(n, dtype=wp.int32, device=d)
+        self.target = z((n, 2), dtype=float, device=d)
+        """Planar target (world) [m]. Shape: (num_envs, 2)."""
+        self.target_count = z(n, dtype=wp.int32, device=d)
+        # episodes
+        plan = ep.SpawnPlan.for_terrain(self.terrain, cfg.target_margin)
+        self.spawn_plan = plan
+        self._spawn_points, self._pool_a, self._pool_b = plan.to_device(d)
+        self.episode_index = z(n, dtype=wp.int32, device=d)
+        self.episode_step = z(n, dtype=wp.int32, device=d)
+        """Control steps into the current episode. Shape: (num_envs,), int32."""
+        self.targets_reached = z(n, dtype=wp.int32, device=d)
+        """Targets reached in the current episode. Shape: (num_envs,), int32."""
+        self.contact_run = z(n, dtype=wp.int32, device=d)
+        self.ground_z = z(n, dtype=float, device=d)
+        self.arena = z(n, dtype=wp.vec3, device=d)
+        self.distance = z(n, dtype=float, device=d)
+        """Planar distance to the target after the step [m]. Shape: (num_envs,)."""
+        self.reached = z(n, dtype=wp.int32, device=d)
+        self.fall = z(n, dtype=wp.int32, device=d)
+        """The robot fell this step. Shape: (num_envs,), int32."""
+        self.timeout = z(n, dtype=wp.int32, device=d)
+        """The episode was truncated this step (60 s or a blow-up). Shape: (num_envs,), int32."""
+        self.done = z(n, dtype=wp.int32, device=d)
+        """The episode ended this step (fall or time-out). Shape: (num_envs,), int32."""
+        self.need_target = z(n, dtype=wp.int32, device=d)
+        self.terms = z((n, NUM_TERMS), dtype=float, device=d)
+        """Weighted reward terms (``kernels.reward.TERM_NAMES``). Shape: (num_envs, 7)."""
+        self.reward = z(n, dtype=float, device=d)
+        """Reward of the step. Shape: (num_envs,)."""
+        self.stats = z((n, ep.NUM_STATS), dtype=float, device=d)
+        """Per-env sums (``episode.STAT_NAMES``) since the last :meth:`pop_stats`."""
+        self.obs = z((n, OBS_DIM), dtype=float, device=d)
+        """Observation. Shape: (num_envs, 54)."""
+        self._ones = wp.ones(n, dtype=wp.int32, device=d)
+        self.reward_params = reward_params(cfg.reward)
+
+        # zero-copy torch views
+        t = wp.to_torch
+        self._actions_t = t(self.actions)
+        self._prior_feet_t = t(self.prior_feet)
+        cmd = t(self.command)
+        self._v_cmd_t, self._yaw_cmd_t = cmd[:, 0:2], cmd[:, 2]
+        self._phase_t = t(self.phase_norm)
+        self._obs_t = t(self.obs)
+        self._reward_t = t(self.reward)
+        self._done_t = t(self.done)
+        self._timeout_t = t(self.timeout)
+        self._stats_t = t(self.stats)
+        self._episode_step_t = t(self.episode_step)
+        self._step_h_t = torch.full((n,), float(cfg.step_height), device=self.device)
+        self._ride_h_t = torch.full((n,), float(cfg.ride_height), device=self.device)
+
+    def _setup_streams(self) -> None:
+        self._torch_stream = None
+        self._wp_stream = None
+        if not self.wp_device.is_cuda:
+            return
+        tdev = torch.device(self.device)
+        s = torch.cuda.current_stream(tdev)
+        if s == torch.cuda.default_stream(tdev):
+            s = torch.cuda.Stream(tdev)
+        self._torch_stream = s
+        self._wp_stream = wp.stream_from_torch(s)
+        # Warp's current stream on this device from now on: Warp reads of the env's arrays
+        # (``.numpy()``, ``.assign()``) are then ordered after its steps.
+        wp.set_stream(self._wp_stream, device=self.wp_device)
+
+    @property
+    def torch_stream(self):
+        """The torch CUDA stream the env runs on (``None`` on the CPU)."""
+        return self._torch_stream
+
+    @contextlib.contextmanager
+    def _on_stream(self):
+        """Run torch and Warp work on the env's stream, ordered after/before the caller's.
+
+        Yields the caller's stream when it is another one (tensors handed back must then be
+        passed to :meth:`_hand_over`), else ``None``."""
+        if self._torch_stream is None:
+            yield None
+            return
+        caller = torch.cuda.current_stream(torch.device(self.device))
+        other = caller != self._torch_stream
+        if other:
+            self._torch_stream.wait_stream(caller)
+        with torch.cuda.stream(self._torch_stream), wp.ScopedStream(self._wp_stream, sync_enter=False):
+            yield caller if other else None
+        if other:
+            caller.wait_stream(self._torch_stream)
+
+    @staticmethod
+    def _hand_over(caller, *tensors: torch.Tensor) -> None:
+        """Tell torch's allocator that ``tensors`` (made on the env's stream) are used on ``caller``."""
+        if caller is not None:
+            for t in tensors:
+                t.record_stream(caller)
+
+    def _capture(self) -> None:
+        """Capture the world's control step and the post step (kernels compiled by a plain run
+        first); :meth:`reset` afterwards undoes the warm-up runs."""
+        self.world.capture()
+        self._post_graph = None
+        self._post_launches()
+        if self.world.cfg.use_graph:
+            with wp.ScopedCapture(device=self.wp_device, force_module_load=False) as cap:
+                self._post_launches()
+            self._post_graph = cap.graph
+
+    # ------------------------------------------------------------------ launches
+    def _control_hook(self) -> None:
+        c = self.env_cfg
+        wp.launch(
+            ep.residual_feet_kernel, dim=(self.num_envs, 4),
+            inputs=[self.actions, float(c.action_scale), float(c.action_clip), float(c.lpf.alpha), self.prior_feet],
+            outputs=[self.r_lpf, self.feet, self.world.q_target, self.unreachable], device=self.wp_device,
+        )
+
+    def _post_launches(self) -> None:
+        w, c, n, d = self.world, self.env_cfg, self.num_envs, self.wp_device
+        f = c.fall
+        wp.launch(
+            ep.termination_kernel, dim=n,
+            inputs=[w.root_tf, w.body_contact, w.blown_up, self.ground_z, self.target, float(c.command.d_min),
+                    float(f.min_height), float(math.cos(math.radians(f.max_tilt_deg))), int(f.contact_steps),
+                    int(self.max_episode_length)],
+            outputs=[self.contact_run, self.episode_step, self.distance, self.reached, self.fall, self.timeout,
+                     self.done],
+            device=d,
+        )
+        wp.launch(
+            reward_kernel, dim=n,
+            inputs=[w.root_tf, w.root_vel, self.command, self.distance, self.fall, self.reached, self.reward_params],
+            outputs=[self.terms, self.reward], device=d,
+        )
+        wp.launch(
+            ep.episode_stats_kernel, dim=n,
+            inputs=[self.done, self.fall, self.timeout, w.blown_up, self.reached, self.episode_step],
+            outputs=[self.terms, self.reward, self.targets_reached, self.need_target, self.stats], device=d,
+        )
+        self._start_episodes(self.done, self.need_target)
+
+    def _start_episodes(self, mask: wp.array, need_target: wp.array) -> None:
+        """Reset envs where ``mask`` (new start, world reset, command/gait/filter/counters), draw
+        targets where ``need_target``, then advance command and gait and build the observation."""
+        w, c, n, d = self.world, self.env_cfg, self.num_envs, self.wp_device
+        wp.launch(ep.clear_episode_kernel, dim=n, inputs=[mask],
+                  outputs=[self.episode_step, self.targets_reached, self.contact_run], device=d)
+        wp.launch(
+            ep.respawn_kernel, dim=n,
+            inputs=[mask, int(c.seed) + 1, self._spawn_points, self._pool_a, self._pool_b,
+                    float(self.spawn_plan.frac_a), float(self.spawn_plan.arena_half), float(c.sim.init_height)],
+            outputs=[self.episode_index, w.reset_pos, w.reset_yaw, self.ground_z, self.arena], device=d,
+        )
+        w.reset(mask)
+        wp.launch(cmd_k.command_reset, dim=n, inputs=[mask], outputs=[self.command, self.cmd_phase], device=d)
+        wp.launch(gait_k.gait_reset, dim=n, inputs=[self.gait_t, mask, 0.0], device=d)
+        wp.launch(lpf_reset, dim=(n, NUM_JOINTS), inputs=[mask, self.r_lpf, 0.0], device=d)
+        lo, hi = c.target_distance
+        wp.launch(
+            ep.target_kernel, dim=n,
+            inputs=[w.root_tf, need_target, int(c.seed) + 2, float(lo), float(hi), self.arena],
+            outputs=[self.target_count, self.target], device=d,
+        )
+        wp.launch(
+            cmd_k.command_step, dim=n, inputs=[w.root_tf, w.root_tf, self.target, self.cmd_params],
+            outputs=[self.command, self.cmd_phase, self.cmd_distance, self.cmd_reached], device=d,
+        )
+        wp.launch(gait_k.gait_advance, dim=n, inputs=[self.gait_t, self.t_stance, self.r_swing, c.sim.control_dt],
+                  device=d)
+        wp.launch(
+            gait_k.gait_phase, dim=(n, 4), inputs=[self.gait_t, self.theta, self.t_stance, self.r_swing],
+            outputs=[self.phase, self.phase_norm, self.swing], device=d,
+        )
+        wp.launch(
+            observation_kernel, dim=n,
+            inputs=[w.root_tf, w.root_vel, self.command, w.joint_pos, w.joint_vel, w.foot_contact, mask, self.r_lpf],
+            outputs=[self.obs], device=d,
+        )
+
+    # ------------------------------------------------------------------ VecEnv
+    def reset(self) -> TensorDict:
+        """Start a new episode in every env (reproducible from ``cfg.seed``) and zero the
+        statistics. Returns the first observation."""
+        with self._on_stream():
+            for a in (self.episode_index, self.target_count, self.stats, self.done, self.reward, self.timeout,
+                      self.fall, self.reached, self.terms):
+                a.zero_()
+            self._start_episodes(self._ones, self._ones)
+        return self.get_observations()
+
+    def get_observations(self) -> TensorDict:
+        """The current observation, group ``"policy"`` (a copy). Shape: (num_envs, 54)."""
+        with self._on_stream() as caller:
+            obs = self._obs_t.clone()
+            self._hand_over(caller, obs)
+            return self._wrap(obs)
+
+    def _wrap(self, obs: torch.Tensor) -> TensorDict:
+        return TensorDict({"policy": obs}, batch_size=[self.num_envs], device=self.device)
+
+    def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        """Apply ``actions`` (num_envs, 12) for one 200 Hz control step.
+
+        Returns ``(obs, rewards (num_envs,), dones (num_envs,) int32, {"time_outs": (num_envs,)
+        int32})``, all fresh tensors on :attr:`device`; finished episodes are already reset and
+        ``obs`` is the first observation of their next episode.
+        """
+        with self._on_stream() as caller:
+            with torch.no_grad():
+                self._actions_t.copy_(actions)
+                feet = self.prior(self._v_cmd_t, self._yaw_cmd_t, self._phase_t, self._step_h_t, self._ride_h_t)
+                self._prior_feet_t.copy_(feet)
+            self.world.step()
+            if self._post_graph is not None:
+                wp.capture_launch(self._post_graph)
+            else:
+                self._post_launches()
+            out = (self._obs_t.clone(), self._reward_t.clone(), self._done_t.clone(), self._timeout_t.clone())
+            self._hand_over(caller, actions, *out)
+            return self._wrap(out[0]), out[1], out[2], {"time_outs": out[3]}
+
+    @property
+    def episode_length_buf(self) -> torch.Tensor:
+        """Control steps into each episode (a zero-copy view). Shape: (num_envs,), int32."""
+        return self._episode_step_t
+
+    @episode_length_buf.setter
+    def episode_length_buf(self, value: torch.Tensor) -> None:
+        with self._on_stream():
+            self._episode_step_t.copy_(value.to(self._episode_step_t.device))
+
+    # ------------------------------------------------------------------ statistics
+    def pop_stats(self) -> dict[str, float]:
+        """Sums over all envs since the last call (``episode.STAT_NAMES``), then zeroes them.
+        One device-to-host copy: call it once per PPO iteration, not per step."""
+        with self._on_stream():
+            tot = self._stats_t.sum(dim=0).cpu().numpy().astype(np.float64)
+            self._stats_t.zero_()
+        return {name: float(v) for name, v in zip(ep.STAT_NAMES, tot)}

@@ -1,0 +1,742 @@
+"""``kresl train``: PPO (rsl-rl-lib) learns the foot-position residual on top of the frozen kernel.
+
+The rollout/update loop is ours, built from rsl-rl-lib's pieces (``OnPolicyRunner`` builds the
+``PPO`` algorithm, its actor/critic ``MLPModel`` and rollout storage; ``PPO.act``,
+``process_env_step``, ``compute_returns`` and ``update`` do the learning), so that statistics are
+summed on the device and read once per iteration, checkpoints are atomic, Ctrl-C stops cleanly
+and a run can be resumed.
+
+Presets (``--preset``):
+
+* ``paper`` — the SPEC's PPO hyper-parameters mapped onto rsl-rl-lib: rollout 20000 steps
+  (``num_steps_per_env = 20000 / num_envs``, 16 envs by default -> 1250), minibatch 4000
+  (``num_mini_batches = rollout / 4000``), 10 epochs, LR 1e-3 with exponential decay
+  ``lr = 1e-3 exp(-1e-7 * env_steps)`` (our reading of "LR exp decay 1e-7": 1e-3 -> 1.35e-4 over
+  20M steps), entropy 5e-6. Where rsl-rl-lib cannot follow: its actor and critic are separate
+  ``MLPModel`` networks, so the paper's shared 128x2 feature extractor becomes two unshared
+  copies (actor 54-128-128-128-12, critic 54-128-128-64-1): sharing a module between them would
+  put its parameters in the one optimizer twice. The paper leaves activation, discount, GAE,
+  clip range, value-loss weight, gradient clip and initial action noise unstated; we take the
+  common PPO defaults (tanh, gamma 0.99, lambda 0.95, clip 0.2, value weight 0.5, grad norm 0.5,
+  std 1 in action units). No observation normalisation (none is mentioned).
+* ``fast`` — our GPU default: 4096 envs x 24 steps per rollout (98k), 4 minibatches, 5 epochs,
+  adaptive LR (KL target 0.01) from 1e-3, the paper's entropy weight and layer sizes, ELU,
+  empirical observation normalisation, initial std 0.5, random initial episode lengths.
+
+A run directory holds ``train.json`` (the whole configuration, readable with
+:func:`load_train_config`), ``command.txt`` (every command line that ran it), ``checkpoint.pt``
+(latest, written atomically; snapshots under ``checkpoints/``), ``metrics.csv`` (one row per
+iteration), ``tb/`` (TensorBoard), and at the end ``policy.onnx``, ``policy.pt`` (TorchScript)
+and ``learning_curve.png``. The exported policies map the 54-float observation to the 12 raw
+actions; the residual is ``clip(0.05 a, +-0.05 m)`` before the low-pass filter.
+
+Success criteria (tests/test_train.py): a few PPO iterations with 8 envs on the CPU run end to
+end with finite losses; Ctrl-C saves a checkpoint; ``--resume`` continues from the saved
+iteration; the ONNX export gives the torch policy's actions.
+
+Runs: ``kresl train --kernel kernel.pt --device cuda:0 --out runs/agent``
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import io
+import json
+import math
+import os
+import signal
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from contextlib import contextmanager, redirect_stdout
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from kresl_warp.cli.common import BadInput
+from kresl_warp.config import SimConfig, atomic_write_text, from_dict, to_dict
+from kresl_warp.envs.config import ResidualEnvConfig
+
+PRESETS = ("paper", "fast")
+"""Names accepted by ``--preset``."""
+
+RUN_KIND = "kresl-train"
+"""Marker in ``train.json`` that identifies a training run directory."""
+
+CHECKPOINT = "checkpoint.pt"
+CONFIG = "train.json"
+COMMAND = "command.txt"
+METRICS = "metrics.csv"
+
+PAPER_ROLLOUT = 20000
+"""Paper: environment steps per PPO rollout."""
+PAPER_MINIBATCH = 4000
+"""Paper: samples per minibatch."""
+
+
+@dataclass
+class PPOConfig:
+    """PPO as rsl-rl-lib runs it (see the module docstring for how each preset fills it)."""
+
+    num_steps_per_env: int = 24
+    """Steps each env contributes to one rollout; rollout = num_envs x this."""
+    num_learning_epochs: int = 5
+    num_mini_batches: int = 4
+    learning_rate: float = 1.0e-3
+    lr_decay: float = 0.0
+    """Exponential LR decay per environment step: ``lr = learning_rate exp(-lr_decay steps)``
+    (only with ``schedule = "fixed"``)."""
+    schedule: str = "adaptive"
+    """``"fixed"`` (our decay only) or ``"adaptive"`` (rsl-rl's KL-driven LR)."""
+    desired_kl: float = 0.01
+    entropy_coef: float = 5.0e-6
+    gamma: float = 0.99
+    lam: float = 0.95
+    clip_param: float = 0.2
+    value_loss_coef: float = 1.0
+    max_grad_norm: float = 1.0
+    actor_hidden: tuple[int, ...] = (128, 128, 128)
+    """Actor MLP hidden layers (paper: shared 128x2 + actor head 128)."""
+    critic_hidden: tuple[int, ...] = (128, 128, 64)
+    """Critic MLP hidden layers (paper: shared 128x2 + critic head 64)."""
+    activation: str = "elu"
+    init_std: float = 0.5
+    """Initial action standard deviation, in action units (1 = 5 cm of residual)."""
+    obs_normalization: bool = True
+
+
+@dataclass
+class TrainConfig:
+    """One training run."""
+
+    kind: str = RUN_KIND
+    preset: str = "fast"
+    total_steps: int = 20_000_000
+    """Environment steps to train for (all envs together)."""
+    seed: int = 0
+    save_interval: int = 50
+    """Iterations between checkpoints (``checkpoint.pt`` plus a snapshot under ``checkpoints/``);
+    one is always written at the end and on Ctrl-C."""
+    random_episode_start: bool = True
+    """Start the first episodes at random lengths so time-outs do not come all at once."""
+    kernel: str = ""
+    """The frozen kernel's file."""
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    env: ResidualEnvConfig = field(default_factory=ResidualEnvConfig)
+
+    @property
+    def num_envs(self) -> int:
+        return self.env.sim.num_envs
+
+    @property
+    def rollout_steps(self) -> int:
+        return self.num_envs * self.ppo.num_steps_per_env
+
+    @property
+    def num_iterations(self) -> int:
+        """PPO iterations needed to reach ``total_steps``."""
+        return max(1, math.ceil(self.total_steps / self.rollout_steps))
+
+
+def preset_config(
+    preset: str,
+    num_envs: int | None = None,
+    device: str = "cpu",
+    seed: int = 0,
+    total_steps: int = 20_000_000,
+    terrain: str = "training_mix",
+) -> TrainConfig:
+    """The configuration of ``preset`` (``paper`` | ``fast``) for ``num_envs`` envs (preset default
+    if None: 16 | 4096)."""
+    if preset not in PRESETS:
+        raise BadInput(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+    if num_envs is None:
+        num_envs = 16 if preset == "paper" else 4096
+    if num_envs <= 0:
+        raise BadInput(f"--envs must be > 0, got {num_envs}")
+    if total_steps <= 0:
+        raise BadInput(f"--steps must be > 0, got {total_steps}")
+    env = ResidualEnvConfig(sim=SimConfig(num_envs=num_envs, device=device, seed=seed), terrain=terrain, seed=seed)
+    if preset == "paper":
+        steps = max(1, round(PAPER_ROLLOUT / num_envs))
+        ppo = PPOConfig(
+            num_steps_per_env=steps,
+            num_learning_epochs=10,
+            num_mini_batches=max(1, round(steps * num_envs / PAPER_MINIBATCH)),
+            learning_rate=1.0e-3,
+            lr_decay=1.0e-7,
+            schedule="fixed",
+            entropy_coef=5.0e-6,
+            gamma=0.99,
+            lam=0.95,
+            clip_param=0.2,
+            value_loss_coef=0.5,
+            max_grad_norm=0.5,
+            activation="tanh",
+            init_std=1.0,
+            obs_normalization=False,
+        )
+        return TrainConfig(preset=preset, total_steps=total_steps, seed=seed, random_episode_start=False,
+                           ppo=ppo, env=env)
+    return TrainConfig(preset=preset, total_steps=total_steps, seed=seed, ppo=PPOConfig(), env=env)
+
+
+def rsl_rl_config(cfg: TrainConfig) -> dict:
+    """The rsl-rl-lib ``train_cfg`` dict of ``cfg`` (what ``OnPolicyRunner`` takes)."""
+    p = cfg.ppo
+    return {
+        "num_steps_per_env": int(p.num_steps_per_env),
+        "save_interval": int(cfg.save_interval),
+        "obs_groups": {"actor": ["policy"], "critic": ["policy"]},
+        "check_for_nan": False,
+        "algorithm": {
+            "class_name": "PPO",
+            "num_learning_epochs": int(p.num_learning_epochs),
+            "num_mini_batches": int(p.num_mini_batches),
+            "clip_param": float(p.clip_param),
+            "gamma": float(p.gamma),
+            "lam": float(p.lam),
+            "value_loss_coef": float(p.value_loss_coef),
+            "entropy_coef": float(p.entropy_coef),
+            "learning_rate": float(p.learning_rate),
+            "max_grad_norm": float(p.max_grad_norm),
+            "use_clipped_value_loss": True,
+            "schedule": p.schedule,
+            "desired_kl": float(p.desired_kl),
+        },
+        "actor": {
+            "class_name": "MLPModel",
+            "hidden_dims": list(p.actor_hidden),
+            "activation": p.activation,
+            "obs_normalization": bool(p.obs_normalization),
+            "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": float(p.init_std)},
+        },
+        "critic": {
+            "class_name": "MLPModel",
+            "hidden_dims": list(p.critic_hidden),
+            "activation": p.activation,
+            "obs_normalization": bool(p.obs_normalization),
+        },
+    }
+
+
+# ----------------------------------------------------------------------------------------------
+# Run directory
+# ----------------------------------------------------------------------------------------------
+
+
+def parse_steps(text: str | int) -> int:
+    """``"20M"`` -> 20000000; also ``500k``, ``7.5M``, ``1G``, ``20_000_000``, plain integers.
+
+    Raises:
+        BadInput: not a positive count.
+    """
+    s = str(text).strip().replace("_", "")
+    mult = {"k": 10**3, "m": 10**6, "g": 10**9, "b": 10**9}.get(s[-1:].lower(), 1)
+    num = s[:-1] if mult != 1 else s
+    try:
+        value = float(num)
+    except ValueError:
+        raise BadInput(f"--steps needs a count such as 20M, 500k or 100000, got {text!r}") from None
+    if not math.isfinite(value) or value * mult < 1:
+        raise BadInput(f"--steps must be > 0, got {text!r}")
+    return int(round(value * mult))
+
+
+def load_train_config(path: str | os.PathLike) -> TrainConfig:
+    """Read a run's ``train.json`` (the ``train`` part)."""
+    with open(path) as f:
+        data = json.load(f)
+    if not isinstance(data, dict) or data.get("train", {}).get("kind") != RUN_KIND:
+        raise BadInput(f"{path} is not a kresl train configuration")
+    return from_dict(TrainConfig, data["train"])
+
+
+def check_run_dir(out: Path, resume: bool) -> None:
+    """Refuse a fresh run into a non-empty directory, and a resume of anything but a run.
+
+    Raises:
+        BadInput: one line saying why.
+    """
+    if resume:
+        if not out.is_dir():
+            raise BadInput(f"--resume: {out} does not exist")
+        if not (out / CONFIG).is_file() or not (out / CHECKPOINT).is_file():
+            raise BadInput(f"--resume: {out} is not a kresl train run (no {CONFIG} and {CHECKPOINT})")
+        try:
+            load_train_config(out / CONFIG)
+        except (BadInput, ValueError, OSError, TypeError) as exc:
+            raise BadInput(f"--resume: {out / CONFIG} is not a kresl train configuration ({exc})") from None
+        return
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise BadInput(f"{out} exists and is not empty; pass --resume to continue a run there, or choose another --out")
+
+
+def _atomic_torch_save(obj, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _atomic_via(path: Path, write: Callable[[str], None]) -> None:
+    """Let ``write(tmp_path)`` produce a file, then rename it onto ``path``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+# ----------------------------------------------------------------------------------------------
+# Policy export and reload
+# ----------------------------------------------------------------------------------------------
+
+
+def build_actor(rsl_cfg: dict, obs_dim: int, num_actions: int, device: str = "cpu"):
+    """An rsl-rl actor ``MLPModel`` as ``rsl_cfg`` describes it (weights untrained)."""
+    from tensordict import TensorDict
+
+    from rsl_rl.utils import resolve_callable
+
+    actor_cfg = copy.deepcopy(rsl_cfg["actor"])
+    cls = resolve_callable(actor_cfg.pop("class_name"))
+    obs = TensorDict({"policy": torch.zeros(1, obs_dim)}, batch_size=[1])
+    return cls(obs, {"actor": ["policy"]}, "actor", num_actions, **actor_cfg).to(device)
+
+
+def load_policy(path: str | os.PathLike, device: str = "cpu"):
+    """The actor of a checkpoint (``checkpoint.pt`` or a run directory), in eval mode.
+
+    Returns an rsl-rl ``MLPModel``; ``policy(TensorDict({"policy": obs}))`` gives the
+    deterministic actions (num_envs, 12).
+    """
+    from kresl_warp.envs.observation import OBS_DIM
+
+    path = Path(path)
+    if path.is_dir():
+        path = path / CHECKPOINT
+    ckpt = torch.load(path, map_location=device, weights_only=False)
+    actor = build_actor(ckpt["rsl_rl_cfg"], OBS_DIM, 12, device)
+    actor.load_state_dict(ckpt["alg"]["actor_state_dict"])
+    return actor.eval()
+
+
+def export_policy(actor, out_dir: Path) -> tuple[Path, Path]:
+    """Write ``policy.onnx`` (input ``obs`` (B, 54), output ``actions`` (B, 12), dynamic batch) and
+    ``policy.pt`` (TorchScript) into ``out_dir``, atomically. Returns their paths."""
+    import warnings
+
+    from kresl_warp.envs.observation import OBS_DIM
+
+    onnx_model = actor.as_onnx(verbose=False).to("cpu").eval()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # torch.jit: asked for, still works
+        jit_model = torch.jit.script(actor.as_jit().to("cpu").eval())
+
+    def write_onnx(tmp: str) -> None:
+        kw = dict(input_names=["obs"], output_names=["actions"], opset_version=18,
+                  dynamic_axes={"obs": {0: "batch"}, "actions": {0: "batch"}})
+        with warnings.catch_warnings(), redirect_stdout(io.StringIO()):
+            warnings.simplefilter("ignore")
+            try:  # the TorchScript-based exporter: fast and quiet
+                torch.onnx.export(onnx_model, (torch.zeros(1, OBS_DIM),), tmp, dynamo=False, **kw)
+            except Exception:  # a torch without it: the dynamo exporter
+                torch.onnx.export(onnx_model, (torch.zeros(1, OBS_DIM),), tmp, dynamo=True, **kw)
+
+    onnx_path, jit_path = out_dir / "policy.onnx", out_dir / "policy.pt"
+    _atomic_via(onnx_path, write_onnx)
+    _atomic_via(jit_path, lambda tmp: jit_model.save(tmp))
+    return onnx_path, jit_path
+
+
+def plot_learning_curve(metrics_csv: Path, png: Path) -> None:
+    """Draw success rate, targets per episode, fall rate and reward per step against env steps.
+
+    Episode metrics are averaged over the episodes that finished in a window of iterations (1/50
+    of the run), weighted by their count; iterations without a finished episode add nothing.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = _read_metrics(metrics_csv)
+    x = np.array([float(r["env_steps"]) for r in rows]) / 1e6
+
+    def col(name):
+        return np.array([float(r[name]) if r.get(name, "") not in ("", "nan") else np.nan for r in rows])
+
+    count = np.nan_to_num(col("episodes"))
+    win = max(1, len(rows) // 50)
+
+    def windowed(y):
+        ok = np.isfinite(y) & (count > 0)
+        num = np.convolve(np.where(ok, y * count, 0.0), np.ones(win), "full")[: len(y)]
+        den = np.convolve(np.where(ok, count, 0.0), np.ones(win), "full")[: len(y)]
+        return np.where(den > 0, num / np.maximum(den, 1e-12), np.nan)
+
+    fig, axes = plt.subplots(2, 2, figsize=(10, 7), sharex=True)
+    panels = [("success_rate", "success rate (>2 targets, no fall)", True),
+              ("targets_per_episode", "targets per episode", True),
+              ("fall_rate", "fall rate", True), ("reward_per_step", "reward per step", False)]
+    for ax, (name, title, per_episode) in zip(axes.ravel(), panels):
+        y = windowed(col(name)) if per_episode else col(name)
+        ok = np.isfinite(y)
+        if ok.any():
+            ax.plot(x[ok], y[ok], marker="." if ok.sum() < 30 else None)
+        else:
+            ax.text(0.5, 0.5, "no finished episodes yet", ha="center", va="center", transform=ax.transAxes)
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+    for ax in axes[1]:
+        ax.set_xlabel("environment steps [M]")
+    fig.suptitle(f"kresl train: {png.parent.name}")
+    fig.tight_layout()
+    _atomic_via(png, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    plt.close(fig)
+
+
+METRIC_FIELDS = (
+    "iteration", "env_steps", "wall_s", "learning_rate", "action_std",
+    "loss_value", "loss_surrogate", "loss_entropy",
+    "episodes", "success_rate", "targets_per_episode", "fall_rate", "episode_length_s", "blowups",
+    "reward_per_step", "lin_vel", "ang_vel", "upright", "distance", "roll_pitch", "fall", "target",
+    "env_steps_per_s", "total_steps_per_s",
+)
+"""Columns of ``metrics.csv``."""
+
+
+def _read_metrics(path: Path) -> list[dict]:
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+# ----------------------------------------------------------------------------------------------
+# Training loop
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass
+class TrainResult:
+    out: Path
+    iteration: int
+    """Completed PPO iterations."""
+    env_steps: int
+    interrupted: bool
+    last: dict
+    """The last metrics row."""
+
+
+@contextmanager
+def _single_threaded():
+    """Torch on one thread while training on the CPU: the networks are small, and intra-op
+    threads only spin against Warp's kernels (on a busy 2-core machine a 128-wide backward pass
+    took 47 ms on two threads against 0.7 ms on one)."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(n)
+
+
+class _StopOnSigint:
+    """First Ctrl-C asks the loop to stop at the next step (checkpoint, exports); a second one
+    raises ``KeyboardInterrupt`` at once."""
+
+    def __init__(self):
+        self.requested = False
+        self._old = None
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __exit__(self, *exc):
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+        return False
+
+
+class Trainer:
+    """Runs PPO on a :class:`~kresl_warp.envs.residual.ResidualEnv` and owns the run directory.
+
+    Args:
+        cfg: the run's configuration.
+        out: run directory (checked by :func:`check_run_dir` beforehand).
+        prior: the frozen kernel (torch module on the env's device).
+        resume: continue from ``out/checkpoint.pt``.
+        command: the command line to record in ``command.txt``.
+        log: called with one line of progress per iteration (default: print).
+        on_iteration: called with ``(trainer, metrics_row)`` after every iteration (tests, tools).
+    """
+
+    def __init__(self, cfg: TrainConfig, out: Path, prior: torch.nn.Module, resume: bool = False,
+                 command: str | None = None, log: Callable[[str], None] | None = None,
+                 on_iteration: Callable[[Trainer, dict], None] | None = None):
+        self.cfg = cfg
+        self.out = Path(out)
+        self.prior = prior
+        self.resume = resume
+        self.command = command
+        self.log = log or print
+        self.on_iteration = on_iteration
+        self.iteration = 0
+        self.env_steps = 0
+        self.wall_s = 0.0
+
+    # -------------------------------------------------------------- run directory
+    def _write_config(self) -> None:
+        doc = {"train": to_dict(self.cfg), "rsl_rl": rsl_rl_config(self.cfg)}
+        atomic_write_text(self.out / CONFIG, json.dumps(doc, indent=2) + "\n")
+        if self.command:
+            with open(self.out / COMMAND, "a") as f:
+                f.write(("# resumed\n" if self.resume else "") + self.command + "\n")
+
+    def save_checkpoint(self) -> Path:
+        """Write ``checkpoint.pt`` atomically (and a snapshot every ``save_interval`` iterations)."""
+        state = {
+            "format": RUN_KIND,
+            "iteration": self.iteration,
+            "env_steps": self.env_steps,
+            "wall_s": self.wall_s,
+            "alg": self.alg.save(),
+            "learning_rate": self.alg.learning_rate,
+            "train_cfg": to_dict(self.cfg),
+            "rsl_rl_cfg": rsl_rl_config(self.cfg),
+            "torch_rng": torch.get_rng_state(),
+            "cuda_rng": torch.cuda.get_rng_state_all() if self.env.device.startswith("cuda") else None,
+        }
+        path = self.out / CHECKPOINT
+        _atomic_torch_save(state, path)
+        if self.iteration > 0 and self.iteration % self.cfg.save_interval == 0:
+            _atomic_torch_save(state, self.out / "checkpoints" / f"iter_{self.iteration:06d}.pt")
+        return path
+
+    def _load_checkpoint(self) -> None:
+        ckpt = torch.load(self.out / CHECKPOINT, map_location=self.env.device, weights_only=False)
+        if ckpt.get("format") != RUN_KIND:
+            raise BadInput(f"{self.out / CHECKPOINT} is not a kresl train checkpoint")
+        self.alg.load(ckpt["alg"], None, strict=True)
+        self.alg.learning_rate = float(ckpt.get("learning_rate", self.alg.learning_rate))
+        self.iteration = int(ckpt["iteration"])
+        self.env_steps = int(ckpt["env_steps"])
+        self.wall_s = float(ckpt.get("wall_s", 0.0))
+        torch.set_rng_state(ckpt["torch_rng"].cpu())
+        if ckpt.get("cuda_rng") is not None and self.env.device.startswith("cuda"):
+            torch.cuda.set_rng_state_all([s.cpu() for s in ckpt["cuda_rng"]])
+        # keep only the metrics of iterations the checkpoint has seen
+        rows = [r for r in _read_metrics(self.out / METRICS) if int(r["iteration"]) <= self.iteration]
+        self._write_metrics(rows)
+
+    def _write_metrics(self, rows: list[dict]) -> None:
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=METRIC_FIELDS, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+        atomic_write_text(self.out / METRICS, buf.getvalue())
+
+    def _append_metrics(self, row: dict) -> None:
+        path = self.out / METRICS
+        if not path.is_file():
+            self._write_metrics([])
+        with open(path, "a", newline="") as f:
+            csv.DictWriter(f, fieldnames=METRIC_FIELDS, extrasaction="ignore").writerow(row)
+
+    # -------------------------------------------------------------- setup
+    def _build(self) -> None:
+        from rsl_rl.runners import OnPolicyRunner
+
+        from kresl_warp.envs.residual import ResidualEnv
+
+        torch.manual_seed(self.cfg.seed)
+        np.random.seed(self.cfg.seed)
+        self.env = ResidualEnv(self.cfg.env, self.prior)
+        with redirect_stdout(io.StringIO()):  # rsl-rl prints the models
+            self.runner = OnPolicyRunner(self.env, copy.deepcopy(rsl_rl_config(self.cfg)), log_dir=None,
+                                         device=self.env.device)
+        self.alg = self.runner.alg
+
+    def _set_learning_rate(self) -> None:
+        p = self.cfg.ppo
+        if p.schedule == "adaptive" or p.lr_decay <= 0.0:
+            return
+        lr = p.learning_rate * math.exp(-p.lr_decay * self.env_steps)
+        self.alg.learning_rate = lr
+        for group in self.alg.optimizer.param_groups:
+            group["lr"] = lr
+
+    # -------------------------------------------------------------- loop
+    def run(self) -> TrainResult:
+        """Train until ``cfg.total_steps`` (or Ctrl-C); checkpoint, export, plot.
+
+        On CUDA everything (env, policy, PPO update) runs on one new torch stream, which the env
+        also gives to Warp: torch and Warp work is ordered without host syncs."""
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.out.mkdir(parents=True, exist_ok=True)
+        dev = self.cfg.env.sim.device
+        stream = torch.cuda.Stream(torch.device(dev)) if dev.startswith("cuda") else None
+        if stream is not None:
+            stream.wait_stream(torch.cuda.current_stream(torch.device(dev)))
+        ctx = torch.cuda.stream(stream) if stream is not None else _single_threaded()
+        interrupted = False
+        last: dict = {}
+        writer = None
+        try:
+            with ctx, _StopOnSigint() as stop:
+                self._build()
+                if self.resume:
+                    self._load_checkpoint()
+                self._write_config()
+                writer = SummaryWriter(log_dir=str(self.out / "tb"),
+                                       purge_step=self.iteration if self.resume else None)
+                if self.cfg.random_episode_start and not self.resume and self.iteration == 0:
+                    self.env.episode_length_buf = torch.randint_like(
+                        self.env.episode_length_buf, high=int(self.env.max_episode_length))
+                obs = self.env.get_observations()
+                self.env.pop_stats()
+                self.alg.train_mode()
+                while self.iteration < self.cfg.num_iterations and not stop.requested:
+                    obs, row = self._iteration(obs, stop)
+                    if row is None:  # stopped mid-rollout: that rollout is dropped
+                        break
+                    last = row
+                    self._log(writer, row)
+                    if self.iteration % self.cfg.save_interval == 0:
+                        self.save_checkpoint()
+                    if self.on_iteration is not None:
+                        self.on_iteration(self, row)
+                interrupted = stop.requested
+                self.save_checkpoint()
+                self._finish()
+                if stream is not None:
+                    stream.synchronize()
+        finally:
+            if writer is not None:
+                writer.close()
+        return TrainResult(self.out, self.iteration, self.env_steps, interrupted, last)
+
+    def _iteration(self, obs, stop) -> tuple:
+        alg, env = self.alg, self.env
+        self._set_learning_rate()
+        t0 = time.perf_counter()
+        with torch.inference_mode():
+            for _ in range(self.cfg.ppo.num_steps_per_env):
+                actions = alg.act(obs)
+                obs, rewards, dones, extras = env.step(actions)
+                alg.process_env_step(obs, rewards, dones, extras)
+                if stop.requested:
+                    alg.storage.clear()
+                    alg.transition.clear()
+                    return obs, None
+            alg.compute_returns(obs)
+        stats = env.pop_stats()  # syncs: the rollout is done
+        t1 = time.perf_counter()
+        if not bool(torch.isfinite(alg.storage.observations["policy"]).all()):
+            raise RuntimeError("non-finite observations in the rollout")
+        losses = alg.update()
+        t2 = time.perf_counter()
+        if not all(math.isfinite(v) for v in losses.values()):
+            raise RuntimeError(f"PPO losses are not finite: {losses}")
+        n = self.cfg.rollout_steps
+        self.iteration += 1
+        self.env_steps += n
+        self.wall_s += t2 - t0
+        row = self._row(stats, losses, n / (t1 - t0), n / (t2 - t0))
+        self._append_metrics(row)
+        return obs, row
+
+    def _row(self, s: dict, losses: dict, env_fps: float, total_fps: float) -> dict:
+        from kresl_warp.kernels.reward import TERM_NAMES
+
+        steps = max(s["steps"], 1.0)
+        eps = s["episodes"]
+
+        def per_episode(key):
+            return s[key] / eps if eps > 0 else float("nan")
+
+        row = {
+            "iteration": self.iteration,
+            "env_steps": self.env_steps,
+            "wall_s": round(self.wall_s, 3),
+            "learning_rate": self.alg.learning_rate,
+            "action_std": float(self.alg.get_policy().output_std.detach().mean()),
+            "loss_value": losses.get("value", float("nan")),
+            "loss_surrogate": losses.get("surrogate", float("nan")),
+            "loss_entropy": losses.get("entropy", float("nan")),
+            "episodes": int(eps),
+            "success_rate": per_episode("successes"),
+            "targets_per_episode": per_episode("episode_targets"),
+            "fall_rate": per_episode("falls"),
+            "episode_length_s": per_episode("episode_steps") * self.cfg.env.sim.control_dt,
+            "blowups": int(s["blowups"]),
+            "reward_per_step": s["reward"] / steps,
+            "env_steps_per_s": env_fps,
+            "total_steps_per_s": total_fps,
+        }
+        for name in TERM_NAMES:
+            row[name] = s[name] / steps
+        return row
+
+    def _log(self, writer, row: dict) -> None:
+        it = row["iteration"]
+        scalars = {
+            "Loss/value": row["loss_value"], "Loss/surrogate": row["loss_surrogate"],
+            "Loss/entropy": row["loss_entropy"], "Loss/learning_rate": row["learning_rate"],
+            "Policy/action_std": row["action_std"], "Reward/per_step": row["reward_per_step"],
+            "Perf/env_steps_per_s": row["env_steps_per_s"], "Perf/total_steps_per_s": row["total_steps_per_s"],
+            "Perf/env_steps": row["env_steps"], "Episode/count": row["episodes"], "Episode/blowups": row["blowups"],
+        }
+        from kresl_warp.kernels.reward import TERM_NAMES
+
+        for name in TERM_NAMES:
+            scalars[f"Reward/{name}"] = row[name]
+        if row["episodes"] > 0:
+            scalars.update({
+                "Episode/success_rate": row["success_rate"], "Episode/targets_per_episode": row["targets_per_episode"],
+                "Episode/fall_rate": row["fall_rate"], "Episode/length_s": row["episode_length_s"],
+            })
+        for key, value in scalars.items():
+            writer.add_scalar(key, value, it)
+        ep = (f"success {row['success_rate']:.2f}  targets {row['targets_per_episode']:.2f}  "
+              f"falls {row['fall_rate']:.2f}") if row["episodes"] > 0 else "no finished episodes"
+        self.log(f"it {it}/{self.cfg.num_iterations}  steps {row['env_steps']:,}  "
+                 f"{row['env_steps_per_s']:,.0f} env-steps/s  reward/step {row['reward_per_step']:.4f}  {ep}")
+
+    def _finish(self) -> None:
+        export_policy(self.alg.get_policy(), self.out)
+        if (self.out / METRICS).is_file() and _read_metrics(self.out / METRICS):
+            plot_learning_curve(self.out / METRICS, self.out / "learning_curve.png")
+
+
+def config_summary(cfg: TrainConfig) -> str:
+    """One line: preset, envs, rollout, minibatches, epochs, iterations."""
+    p = cfg.ppo
+    return (f"preset {cfg.preset}: {cfg.num_envs} envs x {p.num_steps_per_env} steps = {cfg.rollout_steps} per "
+            f"rollout, {p.num_mini_batches} minibatches x {p.num_learning_epochs} epochs, "
+            f"{cfg.num_iterations} iterations for {cfg.total_steps:,} steps on {cfg.env.sim.device}")

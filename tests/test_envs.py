@@ -1,0 +1,376 @@
+"""Residual environment (kresl_warp/envs) and its reward kernel (kernels/reward.py).
+
+The reward kernel against a NumPy twin; spawn and target draws on the training mix; the env on
+the CPU (and CUDA when torch has it) with the stand-in kernel: the first observation, the
+residual path (clip -> low-pass -> + kernel -> IK), falls, reached targets, time-outs and
+blow-ups, reproducible resets.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+from conftest import DEVICES
+
+from kresl_warp.cli.common import BadInput
+from kresl_warp.config import STAND_Q, SimConfig
+from kresl_warp.envs import OBS_DIM, NominalPrior, ResidualEnvConfig, RewardConfig, check_prior, load_prior, obs_slices
+from kresl_warp.envs import episode as ep
+from kresl_warp.kernels.reward import NUM_TERMS, TERM_NAMES, reward_kernel, reward_params
+
+# ----------------------------------------------------------------------------------------------
+# NumPy twin of the reward
+# ----------------------------------------------------------------------------------------------
+
+
+def rotation_np(quat: np.ndarray) -> np.ndarray:
+    """(N, 4) xyzw -> (N, 3, 3) body-to-world rotation matrices."""
+    x, y, z, w = (quat[:, k] for k in range(4))
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], 1)
+
+
+def reward_np(quat, lin, ang, command, distance, fall, reached, cfg: RewardConfig) -> np.ndarray:
+    """Weighted terms (N, 7) from rotation matrices (Euler angles read off R, not the quaternion)."""
+    r = rotation_np(quat.astype(np.float64))
+    yaw = np.arctan2(r[:, 1, 0], r[:, 0, 0])
+    pitch = -np.arcsin(np.clip(r[:, 2, 0], -1, 1))
+    roll = np.arctan2(r[:, 2, 1], r[:, 2, 2])
+    c, s = np.cos(yaw), np.sin(yaw)
+    vx = c * lin[:, 0] + s * lin[:, 1]
+    vy = -s * lin[:, 0] + c * lin[:, 1]
+    g = np.einsum("nji,j->ni", r, np.array([0.0, 0.0, -1.0]))  # R^T (0, 0, -1)
+
+    def rbf(err2, wq):
+        return wq[0] * np.exp(-err2 * wq[1])
+
+    return np.stack([
+        rbf((command[:, 0] - vx) ** 2 + (command[:, 1] - vy) ** 2, cfg.lin_vel),
+        rbf((command[:, 2] - ang[:, 2]) ** 2, cfg.ang_vel),
+        rbf(((g - [0.0, 0.0, -1.0]) ** 2).sum(1), cfg.upright),
+        rbf(distance**2, cfg.distance),
+        rbf(pitch**2 + roll**2, cfg.roll_pitch),
+        np.where(fall != 0, cfg.fall_penalty, 0.0),
+        np.where(reached != 0, cfg.target_bonus, 0.0),
+    ], 1)
+
+
+def _launch_reward(device, quat, pos, lin, ang, command, distance, fall, reached, cfg=None):
+    n = len(quat)
+    tf = wp.array(np.concatenate([pos, quat], 1).astype(np.float32), dtype=wp.transform, device=device)
+    vel = wp.array(np.concatenate([lin, ang], 1).astype(np.float32), dtype=wp.spatial_vector, device=device)
+    terms = wp.zeros((n, NUM_TERMS), dtype=float, device=device)
+    reward = wp.zeros(n, dtype=float, device=device)
+    wp.launch(
+        reward_kernel, dim=n, device=device,
+        inputs=[tf, vel, wp.array(command.astype(np.float32), dtype=float, device=device),
+                wp.array(distance.astype(np.float32), dtype=float, device=device),
+                wp.array(fall.astype(np.int32), dtype=wp.int32, device=device),
+                wp.array(reached.astype(np.int32), dtype=wp.int32, device=device), reward_params(cfg)],
+        outputs=[terms, reward],
+    )
+    return terms.numpy(), reward.numpy()
+
+
+def test_reward_matches_numpy(device):
+    rng = np.random.default_rng(0)
+    n = 512
+    quat = rng.normal(size=(n, 4))
+    quat /= np.linalg.norm(quat, axis=1, keepdims=True)
+    quat[:n // 2, :2] *= 0.2  # half of them near upright, where the RBFs are not flat
+    quat /= np.linalg.norm(quat, axis=1, keepdims=True)
+    lin = rng.normal(scale=0.4, size=(n, 3))
+    ang = rng.normal(scale=0.6, size=(n, 3))
+    command = rng.uniform([-0.5, -0.2, -0.785], [0.5, 0.2, 0.785], size=(n, 3))
+    distance = rng.uniform(0.0, 4.0, n)
+    fall = rng.random(n) < 0.1
+    reached = rng.random(n) < 0.1
+    terms, reward = _launch_reward(device, quat, rng.normal(size=(n, 3)), lin, ang, command, distance, fall, reached)
+    ref = reward_np(quat, lin, ang, command, distance, fall, reached, RewardConfig())
+    np.testing.assert_allclose(terms, ref, rtol=2e-4, atol=2e-6)
+    np.testing.assert_allclose(reward, ref.sum(1), rtol=2e-4, atol=1e-5)
+
+
+def test_reward_upright_at_rest_on_target_is_the_weight_sum(device):
+    """Every RBF at its peak: reward = 0.0076 + 0.0264 + 0.0298 + 0.0169 + 0.0298; plus the
+    fall penalty and target bonus when flagged."""
+    quat = np.array([[0.0, 0.0, 0.0, 1.0], [0.0, 0.0, math.sin(0.6), math.cos(0.6)]])  # yaw does not matter
+    z3 = np.zeros((2, 3))
+    terms, reward = _launch_reward(device, quat, z3, z3, z3, z3, np.zeros(2), np.array([0, 1]), np.array([0, 1]))
+    assert reward[0] == pytest.approx(0.1105, abs=1e-6)
+    assert reward[1] == pytest.approx(0.1105 - 19.8 + 8.75, abs=1e-5)
+    assert TERM_NAMES[5:] == ("fall", "target") and terms[1, 5] == pytest.approx(-19.8) and terms[1, 6] == 8.75
+
+
+def test_reward_velocity_term_uses_the_heading_frame(device):
+    """Walking at the commanded velocity along a rotated heading scores the velocity peak."""
+    yaw = 1.1
+    quat = np.array([[0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)]])
+    lin = np.array([[0.4 * math.cos(yaw) - 0.1 * math.sin(yaw), 0.4 * math.sin(yaw) + 0.1 * math.cos(yaw), 0.0]])
+    command = np.array([[0.4, 0.1, 0.3]])
+    ang = np.array([[0.0, 0.0, 0.3]])
+    terms, _ = _launch_reward(device, quat, np.zeros((1, 3)), lin, ang, command, np.ones(1), np.zeros(1), np.zeros(1))
+    assert terms[0, 0] == pytest.approx(0.0076, rel=1e-5)
+    assert terms[0, 1] == pytest.approx(0.0264, rel=1e-5)
+
+
+# ----------------------------------------------------------------------------------------------
+# Observation layout, prior, spawn plan
+# ----------------------------------------------------------------------------------------------
+
+
+def test_observation_layout_is_the_spec_order():
+    s = obs_slices()
+    assert OBS_DIM == 54
+    assert list(s) == ["base_lin_vel", "base_ang_vel", "v_cmd", "yaw_cmd", "q", "qd", "com", "pitch", "roll",
+                       "foot_contact", "residual"]
+    assert s["q"] == slice(9, 21) and s["residual"] == slice(42, 54)
+
+
+def test_nominal_prior_scripts_and_loads(tmp_path):
+    prior = NominalPrior()
+    n = 5
+    phase = torch.tensor([[0.5, 1.5, 1.5, 0.5]]).repeat(n, 1)
+    out = prior(torch.zeros(n, 2), torch.zeros(n), phase, torch.full((n,), 0.1), torch.full((n,), 0.24))
+    assert out.shape == (n, 12)
+    z = out.reshape(n, 4, 3)[0, :, 2]
+    assert z[1] - z[0] == pytest.approx(0.1, abs=1e-6)  # mid-swing feet lifted by the step height
+    path = tmp_path / "prior.pt"
+    torch.jit.script(prior).save(str(path))
+    loaded = load_prior(path, "cpu")
+    torch.testing.assert_close(loaded(torch.zeros(n, 2), torch.zeros(n), phase, torch.full((n,), 0.1),
+                                      torch.full((n,), 0.24)), out)
+    with pytest.raises(BadInput, match="not found"):
+        load_prior(tmp_path / "missing.pt", "cpu")
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(BadInput):
+        load_prior(tmp_path / "junk.pt", "cpu")
+    with pytest.raises(BadInput, match=r"\(B, 12\)"):
+        check_prior(lambda v, y, p, s, r: torch.zeros(v.shape[0], 3), "cpu")
+
+
+def test_spawn_and_targets_on_the_training_mix(device):
+    """75% of episodes start on a bumps tile, every start is a tile centre with a random heading,
+    and targets lie 2.5-4 m away inside the start tile (less the margin)."""
+    from kresl_warp.terrains.training_mix import BUMPS, TrainingMix, TrainingMixParams
+
+    mix = TrainingMix(TrainingMixParams(tiles_x=4, tiles_y=4, tile_size=8.0))
+    plan = ep.SpawnPlan.for_terrain(mix, margin=0.5)
+    assert plan.arena_half == 3.5 and plan.frac_a == 0.75
+    n = 4000
+    pts, pool_a, pool_b = plan.to_device(device)
+    ones = wp.ones(n, dtype=wp.int32, device=device)
+    index = wp.zeros(n, dtype=wp.int32, device=device)
+    pos = wp.zeros(n, dtype=wp.vec3, device=device)
+    yaw = wp.zeros(n, dtype=float, device=device)
+    ground = wp.zeros(n, dtype=float, device=device)
+    arena = wp.zeros(n, dtype=wp.vec3, device=device)
+    wp.launch(ep.respawn_kernel, dim=n, device=device,
+              inputs=[ones, 7, pts, pool_a, pool_b, plan.frac_a, plan.arena_half, 0.3],
+              outputs=[index, pos, yaw, ground, arena])
+    p = pos.numpy()
+    tile = mix.tile_of(p[:, :2])
+    np.testing.assert_allclose(p[:, :2], mix.tile_centres[tile, :2], atol=1e-4)
+    np.testing.assert_allclose(p[:, 2], mix.tile_centres[tile, 2] + 0.3, atol=1e-5)
+    bumps = np.mean(mix.tile_kinds[tile] == BUMPS)
+    assert abs(bumps - 0.75) < 0.03, bumps
+    y = yaw.numpy()
+    assert y.min() >= -math.pi and y.max() <= math.pi and y.std() > 1.5
+    assert index.numpy().tolist() == [1] * n
+
+    # robots anywhere in their tile (corners included) get targets inside it
+    rng = np.random.default_rng(0)
+    robot = p.copy()
+    robot[:, :2] += rng.uniform(-3.5, 3.5, size=(n, 2))
+    tf = np.zeros((n, 7), np.float32)
+    tf[:, :3] = robot
+    tf[:, 6] = 1.0
+    target = wp.zeros((n, 2), dtype=float, device=device)
+    count = wp.zeros(n, dtype=wp.int32, device=device)
+    wp.launch(ep.target_kernel, dim=n, device=device,
+              inputs=[wp.array(tf, dtype=wp.transform, device=device), ones, 3, 2.5, 4.0, arena],
+              outputs=[count, target])
+    t = target.numpy()
+    a = arena.numpy()
+    assert np.all(np.abs(t - a[:, :2]) <= 3.5 + 1e-4)
+    d = np.linalg.norm(t - robot[:, :2], axis=1)
+    assert d.min() >= 2.5 - 1e-4 and d.max() <= 4.0 + 1e-4
+
+
+def test_flat_plan_is_unbounded():
+    plan = ep.SpawnPlan.for_terrain(None)
+    assert plan.points.shape == (1, 3) and plan.arena_half == ep.UNBOUNDED
+
+
+# ----------------------------------------------------------------------------------------------
+# The environment
+# ----------------------------------------------------------------------------------------------
+
+N = 8
+
+
+@pytest.fixture(scope="module", params=DEVICES)
+def env(request):
+    device = request.param
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        pytest.skip("torch has no CUDA here")
+    from kresl_warp.envs.residual import ResidualEnv
+
+    cfg = ResidualEnvConfig(sim=SimConfig(num_envs=N, device=device), terrain="flat", seed=3)
+    return ResidualEnv(cfg, NominalPrior().to(str(wp.device_to_torch(device))))
+
+
+def _zeros(env):
+    return torch.zeros(env.num_envs, 12, device=env.device)
+
+
+def _set_root(env, k: int, pos=None, quat=None, nan=False):
+    w = env.world
+    q = w.state_0.joint_q.numpy().reshape(env.num_envs, -1)
+    if pos is not None:
+        q[k, 0:3] = pos
+    if quat is not None:
+        q[k, 3:7] = quat
+    if nan:
+        q[k, 8] = np.nan
+    w.state_0.joint_q.assign(q.ravel())
+
+
+def test_env_is_captured_and_spec_sized(env):
+    assert env.num_actions == 12 and env.num_obs == 54
+    assert env.max_episode_length == 12000  # 60 s at 200 Hz
+    assert env.env_cfg.push.enabled and env.world.push_enabled.numpy().all()
+    assert env.world._graph is not None and (env._post_graph is not None) == env.world.cfg.use_graph
+
+
+def test_first_observation(env):
+    obs = env.reset()["policy"].cpu().numpy()
+    s = obs_slices()
+    assert obs.shape == (N, 54) and np.isfinite(obs).all()
+    np.testing.assert_allclose(obs[:, s["q"]], np.tile(STAND_Q, (N, 4)), atol=1e-6)
+    np.testing.assert_allclose(obs[:, s["base_lin_vel"]], 0.0, atol=1e-6)
+    np.testing.assert_allclose(obs[:, s["com"]], np.tile([0.0, 0.0, 0.4 * math.cos(0.9)], (N, 1)), atol=1e-5)
+    assert (obs[:, s["foot_contact"]] == 0).all() and (obs[:, s["residual"]] == 0).all()
+    # the command generator took its first step toward the target: |change| <= 0.005
+    assert np.all(np.abs(obs[:, s["v_cmd"]]) <= 0.005 + 1e-7) and np.all(np.abs(obs[:, s["yaw_cmd"]]) <= 0.005 + 1e-7)
+    d = np.linalg.norm(env.target.numpy() - env.world.numpy_state()["root_pos"][:, :2], axis=1)
+    assert d.min() >= 2.5 - 1e-4 and d.max() <= 4.0 + 1e-4
+
+
+def test_reset_is_reproducible(env):
+    env.reset()
+    first = (env.target.numpy().copy(), env.world.reset_yaw.numpy().copy())
+    for _ in range(3):
+        env.step(_zeros(env))
+    env.reset()
+    np.testing.assert_array_equal(env.target.numpy(), first[0])
+    np.testing.assert_array_equal(env.world.reset_yaw.numpy(), first[1])
+    assert np.unique(first[1]).size == N  # every env its own heading
+
+
+def test_residual_is_clipped_filtered_added_and_solved(env):
+    from kresl_warp.kinematics import joint_angles
+
+    env.reset()
+    a = torch.zeros(N, 12, device=env.device)
+    a[:, 0:4] = 0.5  # 2.5 cm
+    a[:, 4:8] = 10.0  # clipped to +5 cm
+    a[:, 8] = float("nan")  # ignored
+    a[:, 9:12] = -10.0  # clipped to -5 cm
+    expect_r = np.array([0.025] * 4 + [0.05] * 4 + [0.0] + [-0.05] * 3)
+    for k in range(1, 4):
+        obs, rew, done, _ = env.step(a)
+        assert not done.any()
+        r = expect_r * (1.0 - 0.9**k)
+        np.testing.assert_allclose(env.r_lpf.numpy(), np.tile(r, (N, 1)), atol=1e-6)
+        np.testing.assert_allclose(obs["policy"][:, 42:54].cpu().numpy(), np.tile(r, (N, 1)), atol=1e-6)
+    feet = env.feet.numpy()
+    np.testing.assert_allclose(feet, env.prior_feet.numpy() + env.r_lpf.numpy(), atol=1e-6)
+    q, _ = joint_angles(feet)
+    np.testing.assert_allclose(env.world.q_target.numpy(), q.reshape(N, 12), atol=1e-5)
+
+
+def test_walks_without_falling_and_rewards_are_bounded(env):
+    env.reset()
+    total = torch.zeros(N, device=env.device)
+    for _ in range(150):
+        obs, rew, done, extras = env.step(_zeros(env))
+        total += rew
+        assert not done.any()
+    assert torch.isfinite(obs["policy"]).all()
+    per_step = (total / 150).cpu().numpy()
+    assert np.all(per_step > 0.02) and np.all(per_step <= 0.1105 + 1e-6)
+    s = env.pop_stats()
+    assert s["steps"] == 150 * N and s["episodes"] == 0
+    assert s["reward"] == pytest.approx(float(total.sum()), rel=1e-4)
+    assert s["reward"] == pytest.approx(sum(s[t] for t in TERM_NAMES), rel=1e-4)
+
+
+def test_fall_is_penalised_and_reset(env):
+    env.reset()
+    for _ in range(20):
+        env.step(_zeros(env))
+    env.pop_stats()
+    _set_root(env, 2, quat=[1.0, 0.0, 0.0, 0.0])  # upside down
+    obs, rew, done, extras = env.step(_zeros(env))
+    assert done.cpu().tolist() == [0, 0, 1, 0, 0, 0, 0, 0]
+    assert extras["time_outs"].sum() == 0
+    assert env.fall.numpy()[2] == 1 and env.terms.numpy()[2, 5] == pytest.approx(-19.8)
+    assert float(rew[2]) < -19.0
+    assert env.episode_step.numpy()[2] == 0 and env.episode_step.numpy()[0] == 21
+    state = env.world.numpy_state()
+    assert state["root_pos"][2, 2] == pytest.approx(0.30, abs=1e-6)  # back at its new start
+    np.testing.assert_allclose(obs["policy"][2, 9:21].cpu().numpy(), np.tile(STAND_Q, 4), atol=1e-6)
+    s = env.pop_stats()
+    assert (s["episodes"], s["falls"], s["successes"], s["timeouts"]) == (1, 1, 0, 0)
+
+
+def test_reached_target_pays_and_is_redrawn(env):
+    env.reset()
+    env.step(_zeros(env))
+    env.pop_stats()
+    xy = env.world.numpy_state()["root_pos"][:, :2]
+    t = env.target.numpy()
+    t[3] = xy[3]
+    env.target.assign(t)
+    obs, rew, done, _ = env.step(_zeros(env))
+    assert env.reached.numpy().tolist() == [0, 0, 0, 1, 0, 0, 0, 0]
+    assert env.terms.numpy()[3, 6] == 8.75 and float(rew[3]) > 8.75
+    assert not done.any()
+    d = np.linalg.norm(env.target.numpy()[3] - env.world.numpy_state()["root_pos"][3, :2])
+    assert 2.5 - 1e-3 <= d <= 4.0 + 1e-3
+    assert env.targets_reached.numpy()[3] == 1
+    assert env.pop_stats()["target"] == pytest.approx(8.75)
+
+
+def test_time_out_and_blow_up_truncate(env):
+    env.reset()
+    env.step(_zeros(env))
+    env.pop_stats()
+    steps = env.episode_step.numpy()
+    steps[4] = env.max_episode_length - 1
+    env.episode_step.assign(steps)
+    _set_root(env, 5, nan=True)
+    obs, rew, done, extras = env.step(_zeros(env))
+    assert done.cpu().tolist() == [0, 0, 0, 0, 1, 1, 0, 0]
+    assert extras["time_outs"].cpu().tolist() == [0, 0, 0, 0, 1, 1, 0, 0]
+    assert env.fall.numpy().sum() == 0
+    assert float(rew[5]) == 0.0 and float(rew[4]) > 0.0
+    assert torch.isfinite(obs["policy"]).all()
+    s = env.pop_stats()
+    assert (s["episodes"], s["timeouts"], s["blowups"], s["falls"]) == (2, 1, 1, 0)
+
+
+def test_episode_length_buf_is_writable(env):
+    env.reset()
+    env.episode_length_buf = torch.arange(N, dtype=torch.int32)
+    assert env.episode_step.numpy().tolist() == list(range(N))
+    env.reset()
+    assert env.episode_length_buf.sum() == 0

@@ -1,0 +1,224 @@
+"""``kresl train`` (kresl_warp/train.py, cli/train.py): presets mapped onto rsl-rl-lib, bad input,
+a few PPO iterations with 8 envs on the CPU, Ctrl-C, --resume, ONNX/TorchScript export."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import signal
+from contextlib import redirect_stdout
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from typer.testing import CliRunner
+
+from kresl_warp.cli.app import app
+from kresl_warp.cli.common import BadInput
+from kresl_warp.envs import NominalPrior
+from kresl_warp.train import (
+    CHECKPOINT,
+    PPOConfig,
+    Trainer,
+    load_policy,
+    load_train_config,
+    parse_steps,
+    preset_config,
+    rsl_rl_config,
+)
+
+runner = CliRunner()
+
+
+@pytest.mark.parametrize("text, steps", [("20M", 20_000_000), ("7.5M", 7_500_000), ("500k", 500_000),
+                                         ("20_000", 20_000), ("1G", 10**9), (1234, 1234)])
+def test_parse_steps(text, steps):
+    assert parse_steps(text) == steps
+
+
+@pytest.mark.parametrize("text", ["0", "-5M", "lots", "", "nanM"])
+def test_parse_steps_rejects(text):
+    with pytest.raises(BadInput):
+        parse_steps(text)
+
+
+def test_paper_preset_is_the_spec_ppo():
+    cfg = preset_config("paper")
+    p = cfg.ppo
+    assert cfg.num_envs == 16 and cfg.rollout_steps == 20000  # rollout 20000
+    assert cfg.rollout_steps // p.num_mini_batches == 4000  # minibatch 4000
+    assert (p.num_learning_epochs, p.learning_rate, p.lr_decay, p.entropy_coef) == (10, 1e-3, 1e-7, 5e-6)
+    assert p.schedule == "fixed"
+    assert cfg.num_iterations == 1000  # 20M steps
+    wide = preset_config("paper", num_envs=4096)
+    assert wide.ppo.num_steps_per_env == 5 and wide.ppo.num_mini_batches == 5  # 20480 per rollout
+    fast = preset_config("fast")
+    assert fast.num_envs == 4096 and fast.ppo.schedule == "adaptive"
+    with pytest.raises(BadInput):
+        preset_config("slow")
+
+
+def test_rsl_rl_builds_the_paper_networks():
+    """Actor 54-128-128-128-12 and critic 54-128-128-64-1 (the paper's shared 128x2 trunk with a
+    128 actor head and a 64 critic head, unshared in rsl-rl)."""
+    from rsl_rl.algorithms import PPO
+
+    class FakeEnv:
+        num_envs, num_actions, device = 4, 12, "cpu"
+
+    cfg = preset_config("paper", num_envs=4)
+    rc = rsl_rl_config(cfg)
+    rc["multi_gpu"] = None
+    obs = TensorDict({"policy": torch.zeros(4, 54)}, batch_size=[4])
+    with redirect_stdout(io.StringIO()):
+        alg = PPO.construct_algorithm(obs, FakeEnv(), rc, "cpu")
+
+    def shapes(model):
+        return [(m.in_features, m.out_features) for m in model.mlp if isinstance(m, torch.nn.Linear)]
+
+    assert shapes(alg.actor) == [(54, 128), (128, 128), (128, 128), (128, 12)]
+    assert shapes(alg.critic) == [(54, 128), (128, 128), (128, 64), (64, 1)]
+    assert alg.num_learning_epochs == 10 and alg.entropy_coef == 5e-6 and alg.schedule == "fixed"
+
+
+# ----------------------------------------------------------------------------------------------
+# bad input: one line, exit 2, nothing written
+# ----------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def kernel_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("kernel") / "nominal.pt"
+    torch.jit.script(NominalPrior()).save(str(path))
+    return path
+
+
+def _one_line_error(result, needle):
+    assert result.exit_code == 2, result.output
+    lines = [ln for ln in result.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and needle in lines[0], result.output
+
+
+def test_missing_kernel(tmp_path):
+    out = tmp_path / "run"
+    r = runner.invoke(app, ["train", "--kernel", str(tmp_path / "missing.pt"), "--device", "cpu", "--out", str(out)])
+    _one_line_error(r, "not found")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--envs", "-1"], "--envs must be > 0"),
+    (["--envs", "0"], "--envs must be > 0"),
+    (["--steps", "many"], "--steps"),
+    (["--preset", "slow"], "unknown preset"),
+    (["--device", "tpu"], "unknown device"),
+    (["--terrain", "lava"], "unknown terrain"),
+])
+def test_bad_options(args, needle, tmp_path, kernel_file):
+    out = tmp_path / "run"
+    r = runner.invoke(app, ["train", "--kernel", str(kernel_file), "--device", "cpu", "--out", str(out), *args])
+    _one_line_error(r, needle)
+    assert not out.exists()
+
+
+def test_resume_of_a_foreign_directory(tmp_path, kernel_file):
+    foreign = tmp_path / "photos"
+    foreign.mkdir()
+    (foreign / "holiday.jpg").write_bytes(b"\xff\xd8 not a run")
+    (foreign / CHECKPOINT).write_bytes(b"someone else's file")
+    before = {p.name: p.read_bytes() for p in foreign.iterdir()}
+    r = runner.invoke(app, ["train", "--kernel", str(kernel_file), "--device", "cpu", "--resume",
+                            "--out", str(foreign)])
+    _one_line_error(r, "is not a kresl train run")
+    assert {p.name: p.read_bytes() for p in foreign.iterdir()} == before
+    r = runner.invoke(app, ["train", "--device", "cpu", "--resume", "--out", str(tmp_path / "nowhere")])
+    _one_line_error(r, "does not exist")
+
+
+def test_fresh_run_refuses_a_non_empty_directory(tmp_path, kernel_file):
+    (tmp_path / "notes.txt").write_text("keep me")
+    r = runner.invoke(app, ["train", "--kernel", str(kernel_file), "--device", "cpu", "--out", str(tmp_path)])
+    _one_line_error(r, "pass --resume")
+    assert (tmp_path / "notes.txt").read_text() == "keep me"
+
+
+# ----------------------------------------------------------------------------------------------
+# end to end: 2 iterations stopped by Ctrl-C, then --resume for a third
+# ----------------------------------------------------------------------------------------------
+
+
+def _small_config(kernel_file, iterations: int):
+    cfg = preset_config("fast", num_envs=8, device="cpu", seed=1, terrain="flat")
+    cfg.ppo = PPOConfig(num_steps_per_env=16, num_learning_epochs=2, num_mini_batches=2)
+    cfg.total_steps = iterations * cfg.rollout_steps
+    cfg.kernel = str(kernel_file)
+    return cfg
+
+
+def _rows(out):
+    with open(out / "metrics.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_train_interrupt_resume_export(tmp_path, kernel_file):
+    out = tmp_path / "run"
+    cfg = _small_config(kernel_file, iterations=5)
+
+    def ctrl_c_after_two(trainer, row):
+        if row["iteration"] == 2:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    lines = []
+    result = Trainer(cfg, out, NominalPrior(), command="kresl train (test)", log=lines.append,
+                     on_iteration=ctrl_c_after_two).run()
+    assert result.interrupted and result.iteration == 2 and result.env_steps == 2 * 128
+    assert len(lines) == 2 and lines[0].startswith("it 1/5")
+    ckpt = torch.load(out / CHECKPOINT, weights_only=False)
+    assert ckpt["iteration"] == 2
+    rows = _rows(out)
+    assert [int(r["iteration"]) for r in rows] == [1, 2]
+    for r in rows:
+        for key in ("loss_value", "loss_surrogate", "loss_entropy", "reward_per_step", "env_steps_per_s"):
+            assert math.isfinite(float(r[key])), (key, r[key])
+    assert load_train_config(out / "train.json").ppo.num_steps_per_env == 16
+    assert (out / "tb").is_dir() and any((out / "tb").iterdir())
+
+    # --resume through the CLI: continues at iteration 3 and stops at the 3 iterations asked for
+    r = runner.invoke(app, ["train", "--resume", "--out", str(out), "--device", "cpu", "--steps", str(3 * 128)])
+    assert r.exit_code == 0, r.output
+    assert "it 3/3" in r.output and "it 1/" not in r.output
+    ckpt = torch.load(out / CHECKPOINT, weights_only=False)
+    assert ckpt["iteration"] == 3 and ckpt["env_steps"] == 3 * 128
+    assert [int(r["iteration"]) for r in _rows(out)] == [1, 2, 3]
+    doc = json.loads((out / "train.json").read_text())
+    assert doc["train"]["total_steps"] == 3 * 128 and doc["rsl_rl"]["num_steps_per_env"] == 16
+    commands = (out / "command.txt").read_text().splitlines()
+    assert commands[0] == "kresl train (test)" and commands[1] == "# resumed" and "--resume" in commands[2]
+    for name in ("policy.onnx", "policy.pt", "learning_curve.png"):
+        assert (out / name).stat().st_size > 0, name
+    assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
+
+    # the exports give the torch policy's actions
+    policy = load_policy(out)
+    obs = torch.randn(6, 54)
+    with torch.no_grad():
+        want = policy(TensorDict({"policy": obs}, batch_size=[6])).numpy()
+    got_onnx = _run_onnx(out / "policy.onnx", obs.numpy())
+    np.testing.assert_allclose(got_onnx, want, rtol=1e-5, atol=1e-5)
+    jit = torch.jit.load(str(out / "policy.pt"))
+    np.testing.assert_allclose(jit(obs).detach().numpy(), want, rtol=1e-6, atol=1e-6)
+
+
+def _run_onnx(path, obs: np.ndarray) -> np.ndarray:
+    try:
+        import onnxruntime as ort
+    except ImportError:  # onnx's own reference evaluator is enough for a small MLP
+        from onnx.reference import ReferenceEvaluator
+
+        return ReferenceEvaluator(str(path)).run(None, {"obs": obs.astype(np.float32)})[0]
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    return sess.run(None, {"obs": obs.astype(np.float32)})[0]
