@@ -90,6 +90,14 @@ def _reset_kernel(
 
 
 @wp.kernel
+def _articulation_mask_kernel(env_mask: wp.array[wp.int32], art_world: wp.array[wp.int32], art_mask: wp.array[wp.bool]):
+    """Env mask (num_envs,) -> articulation mask for newton.eval_fk (robot and terrain parts)."""
+    a = wp.tid()
+    w = art_world[a]
+    art_mask[a] = w >= 0 and env_mask[w] != 0
+
+
+@wp.kernel
 def _zero_contacts_kernel(foot_contact: wp.array2d[wp.int32], body_contact: wp.array[wp.int32]):
     e = wp.tid()
     for i in range(4):
@@ -332,6 +340,7 @@ class World:
         origins[:, 2] = self.cfg.init_height
         self.reset_pos.assign(origins)
         self._all = wp.ones(n, dtype=wp.int32, device=d)
+        self._art_mask = wp.zeros(self.model.articulation_count, dtype=wp.bool, device=d)
         self.mjw_data = self.solver.mjw_data
         # zero-copy strided Warp views of state_0 (state_0 is never replaced, only assigned)
         jq, jqd = self.state_0.joint_q, self.state_0.joint_qd
@@ -476,7 +485,9 @@ class World:
         elif not isinstance(mask, wp.array):
             mask = wp.from_torch(mask.to(dtype=_torch().int32).contiguous())
         self._reset_launch(mask)
-        newton.eval_fk(self.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0)
+        wp.launch(_articulation_mask_kernel, dim=self.model.articulation_count,
+                  inputs=[mask, self.model.articulation_world], outputs=[self._art_mask], device=self.device)
+        newton.eval_fk(self.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0, mask=self._art_mask)
 
     def set_start(self, pos: np.ndarray, yaw: np.ndarray | None = None) -> None:
         """Set per-env start positions (num_envs, 3) [m] (trunk origin) and headings (num_envs,)."""
