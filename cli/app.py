@@ -5,9 +5,10 @@ from __future__ import annotations
 import typer
 
 from kresl_warp.cli import bench as _bench
-from kresl_warp.cli import train as _train
 from kresl_warp.cli import collect as _collect
 from kresl_warp.cli import fit_kernel as _fit_kernel
+from kresl_warp.cli import train as _train
+from kresl_warp.cli.analyze import analyze_app
 from kresl_warp.cli.terrain import terrain_app
 
 app = typer.Typer(
@@ -19,17 +20,17 @@ app = typer.Typer(
 )
 
 
-
 @app.callback()
 def _root() -> None:
     """kresl: collect (MPC expert) -> fit-kernel -> train (PPO residual) -> eval."""
 
 
-app.command("bench")(_bench.bench)
-app.command("train")(_train.train)
 app.command("collect")(_collect.collect)
 app.command("fit-kernel")(_fit_kernel.fit_kernel)
+app.command("train")(_train.train)
+app.command("bench")(_bench.bench)
 app.add_typer(terrain_app, name="terrain")
+app.add_typer(analyze_app, name="analyze")
 
 
 def main() -> None:
