@@ -19,8 +19,8 @@ def _auto_device() -> str:
 
 
 def train(
-    kernel: Path = typer.Option(None, "--kernel", help="Frozen kernel file (kresl fit-kernel output, or a "
-                                "TorchScript prior); on --resume defaults to the run's own"),
+    kernel: Path = typer.Option(None, "--kernel", help="Frozen kernel checkpoint (kresl fit-kernel output only; "
+                                "TorchScript files are refused); on --resume defaults to the run's own"),
     steps: str = typer.Option(None, "--steps", help="Environment steps to train for, e.g. 20M, 500k (default 20M)"),
     envs: int = typer.Option(None, "--envs", help="Parallel envs (default: paper 16, fast 4096)"),
     device: str = typer.Option(None, "--device", help="Warp device: cpu or cuda:N (default: cuda:0 when present)"),

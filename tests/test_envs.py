@@ -134,24 +134,60 @@ def test_observation_layout_is_the_spec_order():
     assert s["q"] == slice(9, 21) and s["residual"] == slice(42, 54)
 
 
-def test_nominal_prior_scripts_and_loads(tmp_path):
+def _stand_kernel_checkpoint(path):
+    """Write a real ``kresl fit-kernel`` checkpoint whose output is the nominal stand feet."""
+    from kresl_warp.kernel.model import KernelMLP, save_kernel
+    from kresl_warp.kinematics import foot_positions
+
+    model = KernelMLP("base", hidden=16, depth=1)
+    feet = foot_positions(np.tile(np.asarray(STAND_Q, np.float32), 4)).reshape(12)
+    with torch.no_grad():
+        model.net[-1].weight.zero_()
+        model.net[-1].bias.zero_()
+        model.out_mean.copy_(torch.as_tensor(feet, dtype=torch.float32))
+        model.out_std.fill_(1e-3)
+    save_kernel(model, path)
+    return torch.as_tensor(feet, dtype=torch.float32)
+
+
+@pytest.mark.filterwarnings("ignore:`torch.jit.script` is deprecated:DeprecationWarning")
+def test_nominal_prior_and_kernel_checkpoints(tmp_path, monkeypatch):
+    """NominalPrior steps in place; load_prior reads fit-kernel checkpoints and refuses the rest."""
     prior = NominalPrior()
     n = 5
     phase = torch.tensor([[0.5, 1.5, 1.5, 0.5]]).repeat(n, 1)
-    out = prior(torch.zeros(n, 2), torch.zeros(n), phase, torch.full((n,), 0.1), torch.full((n,), 0.24))
+    args = (torch.zeros(n, 2), torch.zeros(n), phase, torch.full((n,), 0.1), torch.full((n,), 0.24))
+    out = prior(*args)
     assert out.shape == (n, 12)
     z = out.reshape(n, 4, 3)[0, :, 2]
     assert z[1] - z[0] == pytest.approx(0.1, abs=1e-6)  # mid-swing feet lifted by the step height
-    path = tmp_path / "prior.pt"
-    torch.jit.script(prior).save(str(path))
+
+    path = tmp_path / "kernel.pt"
+    feet = _stand_kernel_checkpoint(path)
     loaded = load_prior(path, "cpu")
-    torch.testing.assert_close(loaded(torch.zeros(n, 2), torch.zeros(n), phase, torch.full((n,), 0.1),
-                                      torch.full((n,), 0.24)), out)
+    assert not loaded.training and not any(p.requires_grad for p in loaded.parameters())
+    with torch.no_grad():
+        torch.testing.assert_close(loaded(*args), feet.expand(n, 12))
+    stance = prior(torch.zeros(1, 2), torch.zeros(1), torch.full((1, 4), 0.5), torch.zeros(1), torch.zeros(1))
+    torch.testing.assert_close(stance[0], feet)  # the checkpoint stands where NominalPrior does
+
+    script = tmp_path / "script.pt"
+    torch.jit.script(prior).save(str(script))
+    def no_jit_load(*a, **k):
+        raise AssertionError("torch.jit.load must not be called on a user file")
+
+    monkeypatch.setattr(torch.jit, "load", no_jit_load)
+    with pytest.raises(BadInput, match="is not a kresl kernel checkpoint .*TorchScript") as info:
+        load_prior(script, "cpu")
+    assert "\n" not in str(info.value)
     with pytest.raises(BadInput, match="not found"):
         load_prior(tmp_path / "missing.pt", "cpu")
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(BadInput):
         load_prior(tmp_path / "junk.pt", "cpu")
+    torch.save({"weights": torch.zeros(3)}, tmp_path / "foreign.pt")
+    with pytest.raises(BadInput, match="not a kresl kernel checkpoint"):
+        load_prior(tmp_path / "foreign.pt", "cpu")
     with pytest.raises(BadInput, match=r"\(B, 12\)"):
         check_prior(lambda v, y, p, s, r: torch.zeros(v.shape[0], 3), "cpu")
 

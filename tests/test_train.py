@@ -92,8 +92,19 @@ def test_rsl_rl_builds_the_paper_networks():
 
 @pytest.fixture(scope="module")
 def kernel_file(tmp_path_factory):
-    path = tmp_path_factory.mktemp("kernel") / "nominal.pt"
-    torch.jit.script(NominalPrior()).save(str(path))
+    """A real ``kresl fit-kernel`` checkpoint whose output is the nominal stand feet."""
+    from kresl_warp.kernel.model import KernelMLP, save_kernel
+    from kresl_warp.kinematics import foot_positions
+
+    path = tmp_path_factory.mktemp("kernel") / "stand.pt"
+    model = KernelMLP("base", hidden=16, depth=1)
+    feet = foot_positions(np.tile([0.0, 0.9, -1.8], 4)).reshape(12)
+    with torch.no_grad():
+        model.net[-1].weight.zero_()
+        model.net[-1].bias.zero_()
+        model.out_mean.copy_(torch.as_tensor(feet, dtype=torch.float32))
+        model.out_std.fill_(1e-3)
+    save_kernel(model, path)
     return path
 
 
@@ -107,6 +118,18 @@ def test_missing_kernel(tmp_path):
     out = tmp_path / "run"
     r = runner.invoke(app, ["train", "--kernel", str(tmp_path / "missing.pt"), "--device", "cpu", "--out", str(out)])
     _one_line_error(r, "not found")
+    assert not out.exists()
+
+
+@pytest.mark.filterwarnings("ignore:`torch.jit.script` is deprecated:DeprecationWarning")
+def test_torchscript_kernel_is_refused(tmp_path):
+    """A TorchScript file as --kernel is refused (loading it would run code from the file)."""
+    script = tmp_path / "prior.pt"
+    torch.jit.script(NominalPrior()).save(str(script))
+    out = tmp_path / "run"
+    r = runner.invoke(app, ["train", "--kernel", str(script), "--device", "cpu", "--out", str(out)])
+    _one_line_error(r, "is not a kresl kernel checkpoint")
+    assert "TorchScript" in r.output
     assert not out.exists()
 
 

@@ -5,17 +5,17 @@ A prior is any torch module with the kernel MLP's signature::
     forward(v_cmd (B, 2), yaw_cmd (B,), phase_norm (B, 4), step_height (B,), ride_height (B,))
         -> feet (B, 12)        trunk-frame foot targets [m], xyz per leg FR, FL, RR, RL
 
-:func:`load_prior` reads one from disk (a ``kresl fit-kernel`` checkpoint through the kernel
-package's ``load_kernel``, or a TorchScript file); :class:`NominalPrior` is a stand-in for tests
-and smoke runs (nominal stand footholds, swing feet lifted by a half sine, stride along the
-command). The environment
-calls the prior under ``torch.no_grad`` and never trains it.
+:func:`load_prior` reads one from disk: only a ``kresl fit-kernel`` checkpoint, through the kernel
+package's ``load_kernel`` (``torch.load(..., weights_only=True)``), so no code from the file runs;
+TorchScript archives and other pickles are refused. :class:`NominalPrior` is an in-process stand-in
+for tests and smoke runs (nominal stand footholds, swing feet lifted by a half sine, stride along
+the command). The environment calls the prior under ``torch.no_grad`` and never trains it.
 """
 
 from __future__ import annotations
 
 import math
-import warnings
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +32,7 @@ class NominalPrior(nn.Module):
     Stance feet sit at the stand pose's footholds shifted by ``(1 - 2 s) * stride / 2`` along the
     commanded planar velocity (``s`` = stance progress); swing feet move forward from ``-stride/2``
     to ``+stride/2`` and are lifted by ``step_height * sin(pi s)``. The yaw command is ignored.
-    TorchScript-able (``torch.jit.script(NominalPrior())``).
+    Built in process only: :func:`load_prior` reads fitted kernel checkpoints, not this module.
     """
 
     def __init__(self, t_stance: float = 0.2):
@@ -81,40 +81,39 @@ def check_prior(prior: nn.Module, device: str) -> None:
 
 
 def _is_torchscript(path: Path) -> bool:
-    """A TorchScript archive is a zip holding ``<name>/constants.pkl`` and ``<name>/code/``."""
-    import zipfile
+    """Whether ``path`` is a TorchScript archive (a zip holding ``<name>/constants.pkl``).
 
-    if not zipfile.is_zipfile(path):
+    Reads only the zip directory; nothing in the file is unpickled or run."""
+    try:
+        if not zipfile.is_zipfile(path):
+            return False
+        with zipfile.ZipFile(path) as z:
+            return any(n.endswith("/constants.pkl") for n in z.namelist())
+    except (OSError, zipfile.BadZipFile):
         return False
-    with zipfile.ZipFile(path) as z:
-        return any(n.endswith("/constants.pkl") for n in z.namelist())
 
 
 def load_prior(path: str | Path, device: str) -> nn.Module:
     """Load a frozen kernel from ``path`` onto torch ``device``, in eval mode, checked.
 
-    A TorchScript archive (e.g. ``torch.jit.script(NominalPrior()).save(path)``) is loaded with
-    ``torch.jit.load``; anything else goes to the kernel package's
-    ``kresl_warp.kernel.model.load_kernel`` (``kresl fit-kernel`` checkpoints).
+    Only ``kresl fit-kernel`` checkpoints are accepted, read by the kernel package's
+    ``kresl_warp.kernel.model.load_kernel`` with ``torch.load(..., weights_only=True)``.
+    TorchScript archives are refused without being opened by torch (``torch.jit.load`` would run
+    code serialized in the file).
 
     Raises:
-        BadInput: the file is missing, unreadable or foreign, or the module has the wrong signature.
+        BadInput: the file is missing, a TorchScript archive, unreadable or foreign, or the module
+            has the wrong signature (one line).
     """
+    from kresl_warp.kernel.model import load_kernel
+
     path = Path(path)
     if not path.is_file():
         raise BadInput(f"kernel file {path} not found")
     if _is_torchscript(path):
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", DeprecationWarning)
-                prior = torch.jit.load(str(path), map_location=device)
-        except Exception as exc:
-            first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            raise BadInput(f"{path} is not a loadable TorchScript kernel ({first})") from None
-    else:
-        from kresl_warp.kernel.model import load_kernel
-
-        prior = load_kernel(str(path), device)
+        raise BadInput(f"{path} is not a kresl kernel checkpoint (a TorchScript archive; only "
+                       "`kresl fit-kernel` checkpoints are loaded, since TorchScript runs code from the file)")
+    prior = load_kernel(str(path), device)
     prior = prior.to(device).eval()
     for p in prior.parameters():
         p.requires_grad_(False)
