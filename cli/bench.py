@@ -50,13 +50,13 @@ def bench(
 
     table = Table(title=f"kresl bench — {results[0].device_name} ({device}), terrain {terrain}")
     for col in ("envs", "physics steps/s", "control (phys steps/s)", "ratio", "env-steps/s", "GPU MB", "build s",
-                "compile s", "blow-ups"):
+                "compile s", "blow-ups", "falls"):
         table.add_column(col, justify="right")
     for r in results:
         table.add_row(
             str(r.num_envs), f"{r.physics_steps_per_s:,.0f}", f"{r.control_physics_steps_per_s:,.0f}",
             f"{r.ratio:.2f}", f"{r.env_steps_per_s:,.0f}", "-" if r.gpu_mem_mb is None else f"{r.gpu_mem_mb:,.0f}",
-            f"{r.build_s:.1f}", f"{r.compile_s:.1f}", str(r.blowups),
+            f"{r.build_s:.1f}", f"{r.compile_s:.1f}", str(r.blowups), str(r.falls),
         )
     Console(width=150).print(table)
     if out is not None:

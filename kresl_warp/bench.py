@@ -163,6 +163,12 @@ def run_bench(device: str, num_envs: int, seconds: float = 5.0, terrain=None, pr
     t0 = time.perf_counter()
     world = World(SimConfig(num_envs=num_envs, device=device), terrain=terrain)
     build_s = time.perf_counter() - t0
+    if terrain is not None:  # start on the course's spawn points, not inside its ground at the origin
+        spawn = np.asarray(terrain.spawn_points(), dtype=np.float64)
+        start = spawn[np.arange(num_envs) % len(spawn)]
+        start[:, 2] += world.cfg.init_height
+        world.set_start(start)
+        world.reset()
     ctrl = SteppingController(world, gait="trot")
 
     t0 = time.perf_counter()

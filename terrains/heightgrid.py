@@ -9,9 +9,12 @@ MuJoCo it exports to, by dropping spheres on an asymmetric field in ``tests/test
   around its shape origin, so ``hx = (ncol - 1) dx / 2`` and the shape sits at the grid centre.
   With ``min_z = z.min()`` and ``max_z = z.max()`` the world height is exactly ``z`` (Newton stores
   ``(z - min_z) / (max_z - min_z)`` and MuJoCo rebuilds it; the geom is shifted by ``min_z``).
-- Each cell is split into two triangles along the diagonal from ``(r, c + 1)`` to ``(r + 1, c)``,
-  as MuJoCo's heightfield collision (``mjc_ConvexHField``) builds its prisms; :meth:`sample` and
-  :meth:`surface_mesh` use the same split, so what we plot and export is what the robot touches.
+- Each cell is split into two triangles along the diagonal from ``(r, c)`` to ``(r + 1, c + 1)``,
+  as MuJoCo's heightfield collision (``mjc_ConvexHField``, and MuJoCo Warp's port of it) builds its
+  prisms: it walks each row as a triangle strip ``(c, r+1), (c, r), (c+1, r+1), (c+1, r), ...``.
+  :meth:`sample` and :meth:`surface_mesh` use the same split, so what we plot and export is what the
+  robot touches (checked by probing MuJoCo's contact distance over a twisted cell in
+  ``tests/test_terrain_sim.py``).
 - The solid reaches only ~0.1 mm below ``min_z`` in MuJoCo (Newton's default heightfield base), so
   every heightfield course also gets a ground plane below it as a backstop.
 """
@@ -110,10 +113,11 @@ class HeightGrid:
         z10 = self.z[r, c + 1]  # +x
         z01 = self.z[r + 1, c]  # +y
         z11 = self.z[r + 1, c + 1]
-        lower = fu + fv <= 1.0
-        z_lower = z00 + fu * (z10 - z00) + fv * (z01 - z00)
-        z_upper = z11 + (1.0 - fu) * (z01 - z11) + (1.0 - fv) * (z10 - z11)
-        return np.where(lower, z_lower, z_upper)
+        # diagonal (r, c)-(r + 1, c + 1): triangle (v00, v10, v11) below it, (v00, v11, v01) above
+        below = fu >= fv
+        z_below = z00 + fu * (z10 - z00) + fv * (z11 - z10)
+        z_above = z00 + fu * (z11 - z01) + fv * (z01 - z00)
+        return np.where(below, z_below, z_above)
 
     # -- meshes ---------------------------------------------------------------------------
     def _vertices(self, z: np.ndarray) -> np.ndarray:
@@ -128,9 +132,10 @@ class HeightGrid:
         v10 = idx[:-1, 1:].ravel()  # +x
         v01 = idx[1:, :-1].ravel()  # +y
         v11 = idx[1:, 1:].ravel()
-        lower = np.column_stack([v00, v10, v01])
-        upper = np.column_stack([v10, v11, v01])
-        return np.vstack([lower, upper])
+        # MuJoCo's split along (r, c)-(r + 1, c + 1), counter-clockwise seen from above
+        below = np.column_stack([v00, v10, v11])
+        above = np.column_stack([v00, v11, v01])
+        return np.vstack([below, above])
 
     def surface_mesh(self, rgba=GROUND_COLOR) -> trimesh.Trimesh:
         """The top surface only, triangulated as MuJoCo collides with it (normals up)."""

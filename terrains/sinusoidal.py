@@ -38,15 +38,12 @@ class SinusoidalParams:
 def max_facet_slope(grid: HeightGrid) -> float:
     """tan of the steepest triangle of the grid (both triangles of a cell share its two edge slopes)."""
     z, dx = grid.z, grid.dx
-    # lower triangle (v00, v10, v01): gradient (z10 - z00, z01 - z00) / dx
-    gx = (z[:-1, 1:] - z[:-1, :-1]) / dx
-    gy = (z[1:, :-1] - z[:-1, :-1]) / dx
-    lower = np.hypot(gx, gy)
-    # upper triangle (v10, v11, v01): gradient (z11 - z01, z11 - z10) / dx
-    ux = (z[1:, 1:] - z[1:, :-1]) / dx
-    uy = (z[1:, 1:] - z[:-1, 1:]) / dx
-    upper = np.hypot(ux, uy)
-    return float(max(lower.max(), upper.max()))
+    z00, z10, z01, z11 = z[:-1, :-1], z[:-1, 1:], z[1:, :-1], z[1:, 1:]
+    # MuJoCo's split (HeightGrid): triangle (v00, v10, v11), gradient (z10 - z00, z11 - z10) / dx
+    below = np.hypot(z10 - z00, z11 - z10) / dx
+    # triangle (v00, v11, v01): gradient (z11 - z01, z01 - z00) / dx
+    above = np.hypot(z11 - z01, z01 - z00) / dx
+    return float(max(below.max(), above.max()))
 
 
 class Sinusoidal(HeightfieldTerrain):

@@ -159,26 +159,28 @@ def test_exported_heightfield_is_closed():
 # -- heightfield convention, by dropping spheres ---------------------------------------------
 def _convention_grids() -> tuple[HeightGrid, HeightGrid]:
     """(a) plateaus: +0.1 m for x > 0, +0.05 m for y > 0, on a non-square grid off the origin;
-    (b) one 1 m cell with only its (+x, +y) corner raised, to see which diagonal splits the cell."""
+    (b) one 1 m cell with only its (+x, -y) corner raised, to see which diagonal splits the cell:
+    split along (r, c)-(r+1, c+1) (MuJoCo's) its (-x, +y) half is a flat triangle at z = 0."""
 
     def plateaus(gx, gy):
         return 0.2 + 0.1 * (gx > 1.05) + 0.05 * (gy > 0.55)
 
     a = HeightGrid.from_function(plateaus, -1.0, 3.0, -0.5, 1.5, 0.1)  # 41 columns (x), 21 rows (y)
-    b = HeightGrid(np.array([[0.0, 0.0], [0.0, 0.5]]), x0=5.0, y0=5.0, dx=1.0)
+    b = HeightGrid(np.array([[0.0, 0.5], [0.0, 0.0]]), x0=5.0, y0=5.0, dx=1.0)
     return a, b
 
 
-DROPS = [(2.0, 0.0), (0.0, 0.0), (2.0, 1.0), (0.0, 1.0), (5.3, 5.3)]
+DROPS = [(2.0, 0.0), (0.0, 0.0), (2.0, 1.0), (0.0, 1.0), (5.2, 5.7)]
 """Sphere start points (x, y): four plateaus of grid (a), the flat triangle of grid (b)."""
 
 
 def test_heightgrid_sample_matches_convention():
     a, b = _convention_grids()
     np.testing.assert_allclose(a.sample(np.array(DROPS[:4])), [0.3, 0.2, 0.35, 0.25], atol=1e-9)
-    # MuJoCo splits a cell along (r, c+1)-(r+1, c): (0.3, 0.3) lies on the flat triangle
-    assert b.sample(np.array([[5.3, 5.3]]))[0] == pytest.approx(0.0)
-    assert b.sample(np.array([[5.7, 5.7]]))[0] == pytest.approx(0.2)  # z = 0.5 (u + v - 1) there
+    # MuJoCo splits a cell along (r, c)-(r+1, c+1): (0.2, 0.7) lies on the flat triangle (the other
+    # split would put it at 0.1 m), (0.7, 0.2) on the tilted one, z = 0.5 (u - v)
+    assert b.sample(np.array([[5.2, 5.7]]))[0] == pytest.approx(0.0)
+    assert b.sample(np.array([[5.7, 5.2]]))[0] == pytest.approx(0.25)
     # linear functions are reproduced exactly by any split
     lin = HeightGrid.from_function(lambda x, y: 0.1 * x - 0.2 * y + 1.0, 0.0, 1.0, 0.0, 2.0, 0.25)
     pts = np.random.default_rng(0).uniform([0.0, 0.0], [1.0, 2.0], size=(50, 2))
