@@ -19,9 +19,9 @@ import numpy as np
 import warp as wp
 
 from kresl_warp.config import STAND_Q, SimConfig
-from kresl_warp.kernels import command as cmd_k
-from kresl_warp.kernels import gait as gait_k
+from kresl_warp.config import gait as gait_params
 from kresl_warp.kernels.ik import joint_angles_flat_kernel, leg_fk
+from kresl_warp.locomotion import CommandGait
 
 
 @wp.kernel
@@ -66,55 +66,26 @@ class SteppingController:
     def __init__(self, world, gait: str = "trot", step_height: float = 0.08, seed: int = 0):
         n, d = world.num_envs, world.device
         self.world = world
-        self.theta, self.t_stance, self.r_swing = gait_k.gait_arrays(gait, n, d)
-        self.t = wp.zeros(n, dtype=float, device=d)
-        self.phase = wp.zeros((n, 4), dtype=float, device=d)
-        self.phase_norm = wp.zeros((n, 4), dtype=float, device=d)
-        self.swing = wp.zeros((n, 4), dtype=wp.int32, device=d)
-        self.command = wp.zeros((n, 3), dtype=float, device=d)
-        self.step_phase = wp.zeros(n, dtype=wp.int32, device=d)
-        self.distance = wp.zeros(n, dtype=float, device=d)
-        self.reached = wp.zeros(n, dtype=wp.int32, device=d)
-        self.target = wp.zeros((n, 2), dtype=float, device=d)
-        self.sample_count = wp.zeros(n, dtype=wp.int32, device=d)
+        self.cg = CommandGait(world, gait_params(gait), seed)
         self.feet = wp.zeros((n, 12), dtype=float, device=d)
         self.unreachable = wp.zeros((n, 4), dtype=wp.int32, device=d)
         self.nominal = wp.zeros(4, dtype=wp.vec3, device=d)
         stand = wp.array(np.tile(np.asarray(STAND_Q, np.float32), 4), dtype=float, device=d)
         wp.launch(_nominal_feet_kernel, dim=4, inputs=[stand], outputs=[self.nominal], device=d)
-        self.params = cmd_k.command_params(control_dt=world.cfg.control_dt)
         self.step_height = float(step_height)
-        self.seed = int(seed)
-        wp.launch(
-            cmd_k.command_sample_targets, dim=n,
-            inputs=[world.root_tf, world._all, self.seed, 2.5, 4.0], outputs=[self.sample_count, self.target],
-            device=d,
-        )
         world.control_hooks.append(self.launch)
 
     def launch(self) -> None:
-        w, n, d = self.world, self.world.num_envs, self.world.device
-        wp.launch(
-            cmd_k.command_step, dim=n,
-            inputs=[w.root_tf, w.root_tf, self.target, self.params],
-            outputs=[self.command, self.step_phase, self.distance, self.reached], device=d,
-        )
-        wp.launch(
-            cmd_k.command_sample_targets, dim=n,
-            inputs=[w.root_tf, self.reached, self.seed, 2.5, 4.0], outputs=[self.sample_count, self.target],
-            device=d,
-        )
-        wp.launch(gait_k.gait_advance, dim=n, inputs=[self.t, self.t_stance, self.r_swing, w.cfg.control_dt], device=d)
-        wp.launch(
-            gait_k.gait_phase, dim=(n, 4), inputs=[self.t, self.theta, self.t_stance, self.r_swing],
-            outputs=[self.phase, self.phase_norm, self.swing], device=d,
-        )
+        w, n, d, cg = self.world, self.world.num_envs, self.world.device, self.cg
+        cg.launch()
+        cg.new_targets(cg.reached)
         wp.launch(
             stepping_feet_kernel, dim=(n, 4),
-            inputs=[self.phase, self.swing, self.r_swing, self.command, self.t_stance, self.nominal, self.step_height],
+            inputs=[cg.phase, cg.swing, cg.r_swing, cg.command, cg.t_stance, self.nominal, self.step_height],
             outputs=[self.feet], device=d,
         )
-        wp.launch(joint_angles_flat_kernel, dim=(n, 4), inputs=[self.feet], outputs=[w.q_target, self.unreachable], device=d)
+        wp.launch(joint_angles_flat_kernel, dim=(n, 4), inputs=[self.feet], outputs=[w.q_target, self.unreachable],
+                  device=d)
 
 
 @dataclass

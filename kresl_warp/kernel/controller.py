@@ -17,10 +17,9 @@ import numpy as np
 import warp as wp
 
 from kresl_warp.config import gait as gait_params
-from kresl_warp.kernels import command as cmd_k
-from kresl_warp.kernels import gait as gait_k
 from kresl_warp.kernels.ik import joint_angles_flat_kernel
 from kresl_warp.kernels.mlp import dense_kernel, denormalise_kernel, normalise_kernel
+from kresl_warp.locomotion import CommandGait
 
 _VARIANT_CODE = {"base": 0, "ind": 1, "ext": 2}
 
@@ -102,9 +101,9 @@ class WarpMLP:
 class KernelController:
     """Drives every env of a World with the kernel: command generator, gait, kernel, IK.
 
-    Attributes (device arrays): ``command`` (N, 3) vx, vy, yaw rate (heading frame); ``target``
-    (N, 2); ``phase``/``phase_norm``/``swing`` (N, 4); ``step_height``/``ride_height`` (N,);
-    ``feet`` (N, 12) kernel foot targets (trunk frame); ``residual`` (N, 12) added before IK.
+    Attributes (device arrays): ``cg`` the :class:`~kresl_warp.locomotion.CommandGait` (command,
+    target, phases, swing); ``step_height``/``ride_height`` (N,); ``feet`` (N, 12) kernel foot
+    targets (trunk frame) plus ``residual`` (N, 12), which is added before IK.
     """
 
     def __init__(self, world, model, gait: str = "trot", t_stance: float | None = 0.2, r_swing: float | None = None,
@@ -113,19 +112,7 @@ class KernelController:
         n, d = world.num_envs, world.device
         self.world, self.model = world, model
         self.variant = model.variant
-        self.seed, self.target_range = int(seed), target_range
-        p = gait_params(gait, t_stance=t_stance, r_swing=r_swing)
-        self.theta, self.t_stance, self.r_swing = gait_k.gait_arrays(p, n, d)
-        self.t = wp.zeros(n, dtype=float, device=d)
-        self.phase = wp.zeros((n, 4), dtype=float, device=d)
-        self.phase_norm = wp.zeros((n, 4), dtype=float, device=d)
-        self.swing = wp.zeros((n, 4), dtype=wp.int32, device=d)
-        self.command = wp.zeros((n, 3), dtype=float, device=d)
-        self.step_phase = wp.zeros(n, dtype=wp.int32, device=d)
-        self.distance = wp.zeros(n, dtype=float, device=d)
-        self.reached = wp.zeros(n, dtype=wp.int32, device=d)
-        self.target = wp.zeros((n, 2), dtype=float, device=d)
-        self.sample_count = wp.zeros(n, dtype=wp.int32, device=d)
+        self.cg = CommandGait(world, gait_params(gait, t_stance=t_stance, r_swing=r_swing), seed, target_range)
         self.step_height = wp.full(n, step_height, dtype=float, device=d)
         self.ride_height = wp.full(n, ride_height, dtype=float, device=d)
         self.residual = wp.zeros((n, 12), dtype=float, device=d)
@@ -134,38 +121,27 @@ class KernelController:
         rows = 4 * n if self.variant == "ind" else n
         self.rows = wp.zeros((rows, model.in_dim), dtype=float, device=d)
         self.mlp = WarpMLP(model, rows, d)
-        self.params = cmd_k.command_params(control_dt=world.cfg.control_dt)
-        self.chase = True
-        self.new_targets(None)
         world.control_hooks.append(self.launch)
+
+    # the command/gait state, for readers of the controller
+    command = property(lambda self: self.cg.command)
+    phase_norm = property(lambda self: self.cg.phase_norm)
+    swing = property(lambda self: self.cg.swing)
+    target = property(lambda self: self.cg.target)
 
     def set_command(self, command: np.ndarray | None) -> None:
         """Hold a fixed (num_envs, 3) command instead of chasing targets (None: chase again)."""
-        if command is None:
-            self.chase = True
-            return
-        self.chase = False
-        self.command.assign(np.asarray(command, dtype=np.float32).reshape(self.world.num_envs, 3))
+        self.cg.set_command(command)
 
     def new_targets(self, mask) -> None:
-        w = self.world
-        m = w._all if mask is None else (mask if isinstance(mask, wp.array) else
-                                         wp.array(np.asarray(mask, np.int32), dtype=wp.int32, device=w.device))
-        wp.launch(cmd_k.command_sample_targets, dim=w.num_envs,
-                  inputs=[w.root_tf, m, self.seed, float(self.target_range[0]), float(self.target_range[1])],
-                  outputs=[self.sample_count, self.target], device=w.device)
+        self.cg.new_targets(mask)
 
     def launch(self) -> None:
         """The per-control-step launches (a World control hook, captured with the step)."""
         w, n, d = self.world, self.world.num_envs, self.world.device
-        if self.chase:
-            wp.launch(cmd_k.command_step, dim=n, inputs=[w.root_tf, w.root_tf, self.target, self.params],
-                      outputs=[self.command, self.step_phase, self.distance, self.reached], device=d)
-        wp.launch(gait_k.gait_advance, dim=n, inputs=[self.t, self.t_stance, self.r_swing, w.cfg.control_dt], device=d)
-        wp.launch(gait_k.gait_phase, dim=(n, 4), inputs=[self.t, self.theta, self.t_stance, self.r_swing],
-                  outputs=[self.phase, self.phase_norm, self.swing], device=d)
+        self.cg.launch()
         wp.launch(kernel_features_kernel, dim=n,
-                  inputs=[_VARIANT_CODE[self.variant], self.command, self.phase_norm, self.step_height,
+                  inputs=[_VARIANT_CODE[self.variant], self.cg.command, self.cg.phase_norm, self.step_height,
                           self.ride_height], outputs=[self.rows], device=d)
         y = self.mlp.launch(self.rows)
         wp.launch(_add_residual_kernel, dim=(n, 12), inputs=[y.reshape((n, 12)), self.residual], outputs=[self.feet],
@@ -174,10 +150,5 @@ class KernelController:
                   device=d)
 
     def reset(self, mask) -> None:
-        w = self.world
-        m = mask if isinstance(mask, wp.array) else wp.array(np.asarray(mask, np.int32), dtype=wp.int32, device=w.device)
-        w.reset(m)
-        wp.launch(gait_k.gait_reset, dim=w.num_envs, inputs=[self.t, m, 0.0], device=w.device)
-        if self.chase:
-            wp.launch(cmd_k.command_reset, dim=w.num_envs, inputs=[m], outputs=[self.command, self.step_phase],
-                      device=w.device)
+        """Masked envs back to their start pose, gait clock (and chased command) to zero."""
+        self.world.reset(self.cg.reset(mask))

@@ -91,6 +91,7 @@ def collect(cfg: CollectConfig, progress=None) -> tuple[dict[str, np.ndarray], C
     if cfg.variations not in ("none", "ext"):
         raise ValueError(f"variations must be 'none' or 'ext', got {cfg.variations!r}")
     sim = SimConfig(**{**to_dict(cfg.sim), "num_envs": cfg.envs, "device": cfg.device, "seed": cfg.seed})
+    cfg.sim = sim  # the config written beside the data is the one that ran
     world = World(sim)
     expert = MPCExpert(world, gait=cfg.gait, t_stance=cfg.t_stance, workers=cfg.workers, seed=cfg.seed,
                        target_range=cfg.target_range)

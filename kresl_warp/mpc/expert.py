@@ -26,8 +26,7 @@ import numpy as np
 import warp as wp
 
 from kresl_warp.config import gait as gait_params
-from kresl_warp.kernels import command as cmd_k
-from kresl_warp.kernels import gait as gait_k
+from kresl_warp.locomotion import CommandGait
 from kresl_warp.mpc import swing as sw
 from kresl_warp.mpc.convex_mpc import stance_forces
 from kresl_warp.mpc.rigid_body import a1_rigid_body
@@ -95,9 +94,10 @@ class QPPool:
 class MPCExpert:
     """Convex-MPC locomotion for every env of a :class:`~kresl_warp.sim.World`.
 
-    Attributes (device arrays, leading dim num_envs): ``command`` (vx, vy, yaw rate; heading
-    frame), ``target`` (x, y), ``step_height``, ``ride_height``, ``phase``, ``phase_norm``,
-    ``swing``, ``labels`` (kernel labels after the step, (N, 12)) and ``pack`` (the QP inputs).
+    Attributes (device arrays, leading dim num_envs): ``cg`` the
+    :class:`~kresl_warp.locomotion.CommandGait` (command, target, phases, swing),
+    ``step_height``, ``ride_height``, ``labels`` (kernel labels after the step, (N, 12)) and
+    ``pack`` (the QP inputs, see :mod:`kresl_warp.mpc.swing`).
     """
 
     def __init__(
@@ -112,21 +112,8 @@ class MPCExpert:
     ):
         n, d = world.num_envs, world.device
         self.world = world
-        self.seed = int(seed)
-        self.target_range = target_range
-        params = gait_params(gait, t_stance=t_stance, r_swing=r_swing)
-        self.gait = params
-        self.theta, self.t_stance, self.r_swing = gait_k.gait_arrays(params, n, d)
-        self.t = wp.zeros(n, dtype=float, device=d)
-        self.phase = wp.zeros((n, 4), dtype=float, device=d)
-        self.phase_norm = wp.zeros((n, 4), dtype=float, device=d)
-        self.swing = wp.zeros((n, 4), dtype=wp.int32, device=d)
-        self.command = wp.zeros((n, 3), dtype=float, device=d)
-        self.step_phase = wp.zeros(n, dtype=wp.int32, device=d)
-        self.distance = wp.zeros(n, dtype=float, device=d)
-        self.reached = wp.zeros(n, dtype=wp.int32, device=d)
-        self.target = wp.zeros((n, 2), dtype=float, device=d)
-        self.sample_count = wp.zeros(n, dtype=wp.int32, device=d)
+        self.gait = gait_params(gait, t_stance=t_stance, r_swing=r_swing)
+        self.cg = CommandGait(world, self.gait, seed, target_range)
         self.step_height = wp.full(n, DEFAULT_STEP_HEIGHT, dtype=float, device=d)
         self.ride_height = wp.full(n, DEFAULT_RIDE_HEIGHT, dtype=float, device=d)
         self.forces = wp.zeros((n, 4), dtype=wp.vec3, device=d)
@@ -135,81 +122,59 @@ class MPCExpert:
         self.feet_ref = wp.zeros((n, 12), dtype=float, device=d)
         self.labels = wp.zeros((n, 12), dtype=float, device=d)
         self.pack = wp.zeros((n, sw.PACK), dtype=float, device=d)
-        self.params = cmd_k.command_params(control_dt=world.cfg.control_dt)
         self.com = wp.vec3(*a1_rigid_body().com.tolist())
-        self.fixed_command: np.ndarray | None = None
         self.qp = QPPool(workers)
-        self._pre_graph = None
         world.control_hooks.append(self._hook)
-        self.new_targets(None)
+
+    # the command/gait state, for readers of the expert
+    command = property(lambda self: self.cg.command)
+    target = property(lambda self: self.cg.target)
+    swing = property(lambda self: self.cg.swing)
+    phase_norm = property(lambda self: self.cg.phase_norm)
 
     # ------------------------------------------------------------------ device launches
     def _pre(self) -> None:
-        w, n, d = self.world, self.world.num_envs, self.world.device
-        if self.fixed_command is None:
-            wp.launch(
-                cmd_k.command_step, dim=n, inputs=[w.root_tf, w.root_tf, self.target, self.params],
-                outputs=[self.command, self.step_phase, self.distance, self.reached], device=d,
-            )
-        wp.launch(gait_k.gait_advance, dim=n, inputs=[self.t, self.t_stance, self.r_swing, w.cfg.control_dt], device=d)
-        wp.launch(
-            gait_k.gait_phase, dim=(n, 4), inputs=[self.t, self.theta, self.t_stance, self.r_swing],
-            outputs=[self.phase, self.phase_norm, self.swing], device=d,
-        )
+        w, n, d, cg = self.world, self.world.num_envs, self.world.device, self.cg
+        cg.launch()
         wp.launch(
             sw.mpc_pack_kernel, dim=n,
-            inputs=[w.root_tf, w.root_vel, w.joint_pos, self.com, self.t, self.theta, self.t_stance, self.r_swing,
-                    self.swing, self.phase, self.phase_norm, self.command, self.step_height, self.ride_height,
-                    self.reached, w.body_contact],
+            inputs=[w.root_tf, w.root_vel, w.joint_pos, self.com, cg.t, cg.theta, cg.t_stance, cg.r_swing,
+                    cg.swing, cg.phase, cg.phase_norm, cg.command, self.step_height, self.ride_height,
+                    cg.reached, w.body_contact],
             outputs=[self.pack], device=d,
         )
 
     def _hook(self) -> None:
-        w, n, d = self.world, self.world.num_envs, self.world.device
+        w, n, d, cg = self.world, self.world.num_envs, self.world.device, self.cg
         wp.launch(
             sw.swing_stance_kernel, dim=(n, 4),
-            inputs=[w.root_tf, w.root_vel, w.joint_pos, self.swing, self.phase, self.r_swing, self.t_stance,
-                    self.command, self.step_height, self.ride_height, self.forces, sw.RAIBERT_GAIN],
+            inputs=[w.root_tf, w.root_vel, w.joint_pos, cg.swing, cg.phase, cg.r_swing, cg.t_stance,
+                    cg.command, self.step_height, self.ride_height, self.forces, sw.RAIBERT_GAIN],
             outputs=[self.prev_swing, self.liftoff, w.q_target, w.kp_scale, w.kd_scale, w.tau_ff, self.feet_ref],
             device=d,
         )
 
     def _post(self) -> None:
         w = self.world
-        wp.launch(sw.label_kernel, dim=(w.num_envs, 4), inputs=[self.swing, self.feet_ref, w.joint_pos],
+        wp.launch(sw.label_kernel, dim=(w.num_envs, 4), inputs=[self.cg.swing, self.feet_ref, w.joint_pos],
                   outputs=[self.labels], device=w.device)
 
     # ------------------------------------------------------------------ public
     def set_command(self, command: np.ndarray | None) -> None:
         """Hold a fixed (num_envs, 3) command (vx, vy, yaw rate) instead of chasing targets;
         ``None`` goes back to the command generator."""
-        if command is None:
-            self.fixed_command = None
-            return
-        command = np.asarray(command, dtype=np.float32).reshape(self.world.num_envs, 3)
-        self.fixed_command = command
-        self.command.assign(command)
+        self.cg.set_command(command)
 
     def new_targets(self, mask) -> None:
         """Draw new targets (``target_range`` m away, random direction) for masked envs (all if None)."""
-        w = self.world
-        m = w._all if mask is None else _as_mask(mask, w.device)
-        wp.launch(
-            cmd_k.command_sample_targets, dim=w.num_envs,
-            inputs=[w.root_tf, m, self.seed, float(self.target_range[0]), float(self.target_range[1])],
-            outputs=[self.sample_count, self.target], device=w.device,
-        )
+        self.cg.new_targets(mask)
 
     def reset(self, mask) -> None:
         """Reset the masked envs: robot to its start pose, gait clock and command to zero."""
-        w = self.world
-        m = _as_mask(mask, w.device)
-        w.reset(m)
-        wp.launch(gait_k.gait_reset, dim=w.num_envs, inputs=[self.t, m, 0.0], device=w.device)
-        if self.fixed_command is None:
-            wp.launch(cmd_k.command_reset, dim=w.num_envs, inputs=[m], outputs=[self.command, self.step_phase],
-                      device=w.device)
-        wp.launch(_zero_rows_kernel, dim=w.num_envs, inputs=[m], outputs=[self.prev_swing], device=w.device)
+        m = self.cg.reset(mask)
+        self.world.reset(m)
+        wp.launch(_zero_rows_kernel, dim=self.world.num_envs, inputs=[m], outputs=[self.prev_swing],
+                  device=self.world.device)
 
     def step(self) -> np.ndarray:
         """One control step; returns the packed QP inputs (host copy) it acted on."""
@@ -230,9 +195,3 @@ def _zero_rows_kernel(mask: wp.array[wp.int32], a: wp.array2d[wp.int32]):
     if mask[i] != 0:
         for k in range(a.shape[1]):
             a[i, k] = 0
-
-
-def _as_mask(mask, device) -> wp.array:
-    if isinstance(mask, wp.array):
-        return mask
-    return wp.array(np.asarray(mask, dtype=np.int32), dtype=wp.int32, device=device)
