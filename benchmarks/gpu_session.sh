@@ -1,5 +1,8 @@
 #!/usr/bin/env bash
-# One device-machine session, after the staged wheels are installed (../shared/gpu/stage-wheels):
+# One device-machine session, after the staged wheels are installed. Typer needs pydantic, which
+# stage-wheels does not pack by default: stage with
+#   ../shared/gpu/stage-wheels pydantic pydantic-core annotated-types typing-inspection
+# then:
 # CUDA tests, the flat and terrain benchmarks, the MPC collect benchmark and a 500-target collection.
 #   bash benchmarks/gpu_session.sh STAGE...   with STAGE in: tests bench terrain mpc collect
 # Everything it writes lands in $OUT (small files only).

@@ -112,12 +112,15 @@ def _plot_velocity(result: dict, path: Path) -> None:
         ax.plot(c, c, "k--", lw=1, label="ideal")
         for ctrl, res in result["controllers"].items():
             r = np.asarray(res["realised"])[idx, k]
-            ax.plot(c, r, "o-", label=ctrl)
+            line, = ax.plot(c, r, "o-", label=ctrl)
+            fell = np.asarray(res["fell"])[idx]
+            if fell.any():  # a fall: the mean is over a fallen robot, mark it
+                ax.plot(c[fell], r[fell], "x", color="red", ms=10, mew=2)
         ax.set_xlabel(f"commanded {name} [{unit}]")
         ax.set_ylabel(f"realised {name} [{unit}]")
         ax.grid(alpha=0.3)
     axes[0].legend()
-    fig.suptitle("Velocity tracking: one command varied, the others zero")
+    fig.suptitle("Velocity tracking: one command varied, the others zero (red x: the robot fell)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
