@@ -37,3 +37,23 @@ def test_bench_runs_and_writes_json(tmp_path):
     assert data[0]["num_envs"] == 2
     assert data[0]["physics_steps_per_s"] > 0 and data[0]["control_physics_steps_per_s"] > 0
     assert data[0]["blowups"] == 0
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["analyze", "velocity"], "give at least one --kernel or --mpc"),
+        (["analyze", "velocity", "--mpc", "--seconds", "1"], "--seconds must be > 3"),
+        (["analyze", "gaits", "--kernel", "missing.pt"], "not found"),
+        (["analyze", "ext", "--kernel", "kresl_warp/pretrained/kernel_base.pt"], "needs kernel-ext"),
+    ],
+)
+def test_analyze_bad_input(args, needle, tmp_path, monkeypatch):
+    from pathlib import Path
+
+    monkeypatch.chdir(Path(__file__).resolve().parents[1])
+    r = runner.invoke(app, [*args, "--out", str(tmp_path / "a")])
+    assert r.exit_code == 2, r.output
+    lines = [ln for ln in r.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and needle in lines[0]
+    assert not (tmp_path / "a").exists()
