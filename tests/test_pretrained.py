@@ -59,7 +59,7 @@ def test_kernel_ind_drives_unseen_gaits(gait):
     _, fell, moved, _ = _hold(str(kernel_path("ind")), np.array([[0.3, 0.0, 0.0]], np.float32), 10.0,
                               gait=gait, t_stance=None)
     assert not fell.any()
-    assert moved[0, 0] > 0.25  # forward progress (standing drifts < 2 cm); walk measured 0.40 m, bound 1.73 m
+    assert moved[0, 0] > 0.25  # forward progress (standing drifts < 2 cm); walk measured 0.35 m, bound 1.85 m
 
 
 @pytest.mark.skipif("ext" not in VARIANTS, reason="no shipped kernel-ext")
