@@ -138,7 +138,7 @@ def termination_kernel(
 
     Args:
         root_tf: trunk pose. Shape: (num_envs,)
-        body_contact: trunk/thigh/calf contact. Shape: (num_envs,), int32
+        body_contact: trunk or thigh contact (World.body_contact). Shape: (num_envs,), int32
         blown_up: the world reset this env this step. Shape: (num_envs,), int32
         ground_z: ground height at the episode's start [m]. Shape: (num_envs,)
         target: planar target (world) [m]. Shape: (num_envs, 2)
