@@ -36,9 +36,9 @@ class FallConfig:
     """When an episode ends in a fall (our choice; the paper gives no thresholds).
 
     A fall is any of: the trunk origin lower than ``min_height`` above the ground height of the
-    episode's start point; the trunk tilted more than ``max_tilt_deg`` from upright; trunk, thigh
-    or calf touching anything for ``contact_steps`` consecutive control steps (the world's
-    ``body_contact`` flag; a brief graze of a calf on a bump edge is not a fall).
+    episode's start point; the trunk tilted more than ``max_tilt_deg`` from upright; the trunk or
+    a thigh touching anything for ``contact_steps`` consecutive control steps (the world's
+    ``body_contact`` flag; a brief graze of a thigh on a bump edge is not a fall).
     """
 
     min_height: float = 0.12
