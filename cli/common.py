@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import typer
@@ -16,13 +15,6 @@ def fail(message: str) -> None:
     """Print ``error: message`` on stderr and exit with code 2."""
     typer.echo(f"error: {message}", err=True)
     raise typer.Exit(code=2)
-
-
-def check_positive(name: str, value: float | int, *, allow_zero: bool = False) -> None:
-    if value is None:
-        return
-    if value < 0 or (value == 0 and not allow_zero):
-        fail(f"{name} must be {'>= 0' if allow_zero else '> 0'}, got {value}")
 
 
 def check_device(device: str) -> str:
@@ -55,6 +47,3 @@ def run_guarded(fn, *args, **kwargs):
     except BadInput as exc:
         fail(str(exc))
 
-
-def stderr_is_tty() -> bool:
-    return sys.stderr.isatty()

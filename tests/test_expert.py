@@ -9,21 +9,12 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from kresl_warp.analysis import heading_velocity
 from kresl_warp.cli.app import app
 from kresl_warp.config import SimConfig
 from kresl_warp.mpc import swing as sw
 from kresl_warp.mpc.expert import MPCExpert
 from kresl_warp.sim import World
-
-
-def _heading_velocity(world: World) -> np.ndarray:
-    """(vx, vy) in the heading frame and the yaw rate of each env, from the simulator state."""
-    s = world.numpy_state()
-    x, y, z, w = s["root_quat"].T
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    v = s["root_linvel"]
-    c, sn = np.cos(yaw), np.sin(yaw)
-    return np.stack([c * v[:, 0] + sn * v[:, 1], -sn * v[:, 0] + c * v[:, 1], s["root_angvel"][:, 2]], axis=1)
 
 
 def _run(world: World, expert: MPCExpert, steps: int, skip: int = 200):
@@ -32,7 +23,7 @@ def _run(world: World, expert: MPCExpert, steps: int, skip: int = 200):
         pack = expert.step()
         fell |= world.body_contact.numpy().astype(bool) | (pack[:, sw.OFF_POS + 2] < 0.12)
         if k >= skip:
-            vel.append(_heading_velocity(world))
+            vel.append(heading_velocity(world.numpy_state()))
     return np.mean(vel, axis=0), fell
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import warp as wp
 
+from kresl_warp.kernels.command import quat_yaw
 from kresl_warp.kernels.gait import gait_leg_phase, gait_step_period
 from kresl_warp.kernels.ik import ABD_OFFSET, hip_offset, leg_fk, leg_ik, leg_jacobian, leg_side
 
@@ -63,12 +64,6 @@ _RADIUS = wp.constant(FOOT_RADIUS)
 
 
 @wp.func
-def yaw_of(q: wp.quat) -> float:
-    """Heading (rotation about world z) of an xyzw quaternion."""
-    return wp.atan2(2.0 * (q[3] * q[2] + q[0] * q[1]), 1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2]))
-
-
-@wp.func
 def roll_pitch(q: wp.quat) -> wp.vec2:
     """(roll, pitch) of an xyzw quaternion, ZYX convention."""
     x = q[0]
@@ -82,7 +77,7 @@ def roll_pitch(q: wp.quat) -> wp.vec2:
 
 @wp.func
 def yaw_frame(q: wp.quat) -> wp.quat:
-    return wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), yaw_of(q))
+    return wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), quat_yaw(q))
 
 
 @wp.func
@@ -133,7 +128,7 @@ def mpc_pack_kernel(
     w = wp.quat_rotate_inv(qy, wp.spatial_bottom(root_vel[i]))
     pack[i, 0] = rp[0]
     pack[i, 1] = rp[1]
-    pack[i, 2] = yaw_of(q)
+    pack[i, 2] = quat_yaw(q)
     for c in range(3):
         pack[i, 3 + c] = p[c]
         pack[i, 6 + c] = v[c]
