@@ -3,9 +3,16 @@
 # stage-wheels does not pack by default: stage with
 #   ../shared/gpu/stage-wheels pydantic pydantic-core annotated-types typing-inspection
 # then:
-# CUDA tests, the flat and terrain benchmarks, the MPC collect benchmark and a 500-target collection.
-#   bash benchmarks/gpu_session.sh STAGE...   with STAGE in: tests bench terrain mpc collect
-# Everything it writes lands in $OUT (small files only).
+# Stages (run in this order, one device call each or several per call; every stage leaves small
+# files or one tarball in $OUT):
+#   bench terrain mpc   flat bench at 4096/16384 envs, every terrain at 4096, MPC collect bench 1/2/15 workers
+#   bgcollect           starts (setsid, in the background) the 500-target trot and ext collections, 7 workers each
+#   train               training throughput at 16384 envs, then `kresl train --preset fast` at 4096 envs
+#   fits                waits for the collections, starts (background) fit-kernel base/ind/ext on the new data
+#   eval                the full protocol: every terrain x controller plus the push sweep, with the new agent
+#   gather              waits for the fits and tars kernels + metrics
+#   tests               the CUDA tests
+#   bash benchmarks/gpu_session.sh STAGE...
 set -uo pipefail
 export PYTHONPATH=/tmp/site WARP_CACHE_PATH=/tmp/warpcache PATH=/tmp/site/bin:$PATH
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
@@ -27,7 +34,7 @@ for stage in "$@"; do
     terrain)
       log terrain
       for t in bumps perlin sinusoidal stairs seesaw tabletop training_mix; do
-        timeout 200 kresl bench --device cuda:0 --envs 4096 --seconds 3 --terrain $t --out "$OUT/bench_$t.json" \
+        timeout 200 kresl bench --device cuda:0 --envs 4096 --seconds 2 --terrain $t --out "$OUT/bench_$t.json" \
           2>&1 | tail -4 | tee -a "$OUT/bench_terrain.txt"
       done ;;
     mpc)
@@ -39,6 +46,57 @@ for stage in "$@"; do
       ( time timeout 560 kresl collect --targets 500 --envs 240 --workers 15 --device cuda:0 --out /tmp/trot500 ) \
         2>&1 | tail -5 | tee "$OUT/collect.txt"
       cp /tmp/trot500/dataset.json "$OUT/collect_dataset.json" 2>/dev/null ;;
+    bgcollect)
+      log bgcollect
+      for v in none ext; do
+        setsid nohup bash -c "export PYTHONPATH=/tmp/site WARP_CACHE_PATH=/tmp/warpcache; start=\$(date +%s); \
+          python3 -m kresl_warp.cli.app collect --targets ${COLLECT_TARGETS:-500} --envs ${COLLECT_ENVS:-240} --workers 7 --device ${DEV:-cuda:0} --variations $v \
+          --seed 0 --out /tmp/data_$v > /tmp/collect_$v.log 2>&1; echo wall_s \$((\$(date +%s)-start)) >> /tmp/collect_$v.log" \
+          > /dev/null 2>&1 < /dev/null &
+      done
+      sleep 5; nvidia-smi --query-gpu=memory.used --format=csv ;;
+    train)
+      log train-throughput
+      timeout 150 kresl train --kernel kresl_warp/pretrained/kernel_base.pt --envs 16384 --steps 4M --device cuda:0 \
+        --seed 0 --out /tmp/tp16k 2>&1 | grep -E "^it|preset|done" | tail -4 | tee "$OUT/train16k.txt"
+      log train
+      timeout 420 kresl train --kernel kresl_warp/pretrained/kernel_base.pt --envs 4096 --steps 40M --minutes 4.5 \
+        --device cuda:0 --seed 0 --out /tmp/train4k 2>&1 | grep -E "^it|preset|done" | awk 'NR%10==1' | tail -40 \
+        | tee "$OUT/train4k.txt"
+      python3 -c "from kresl_warp.train import save_policy; save_policy('/tmp/train4k', '/tmp/train4k/agent.pt')"
+      tar czf "$OUT/train4k.tgz" -C /tmp/train4k agent.pt metrics.csv learning_curve.png train.json command.txt \
+        policy.onnx
+      tail -n 3 /tmp/collect_none.log /tmp/collect_ext.log 2>/dev/null ;;
+    fits)
+      log fits
+      for v in none ext; do
+        while ! grep -q wall_s /tmp/collect_$v.log 2>/dev/null; do sleep 5; done
+        tail -4 /tmp/collect_$v.log | tee -a "$OUT/collect_bg.txt"
+        cp /tmp/data_$v/dataset.json "$OUT/dataset_$v.json" 2>/dev/null
+      done
+      for variant in base ind ext; do
+        data=/tmp/data_none; [ $variant = ext ] && data=/tmp/data_ext
+        setsid nohup bash -c "export PYTHONPATH=/tmp/site WARP_CACHE_PATH=/tmp/warpcache; \
+          python3 -m kresl_warp.cli.app fit-kernel --variant $variant --data $data --out /tmp/fit_$variant \
+          --epochs ${FIT_EPOCHS:-30} --device ${DEV:-cuda:0} > /tmp/fit_$variant.log 2>&1; echo finished >> /tmp/fit_$variant.log" \
+          > /dev/null 2>&1 < /dev/null &
+      done
+      sleep 20; tail -n 2 /tmp/fit_*.log ;;
+    eval)
+      log eval
+      agent=/tmp/train4k/agent.pt; [ -f $agent ] || agent=kresl_warp/pretrained/agent.pt
+      ( time timeout 560 kresl eval --terrain all --pushes --device cuda:0 --agent $agent --workers ${EVAL_WORKERS:-14} --jobs 6 \
+        --out /tmp/eval ) 2>&1 | grep -v "^Module" | tail -40 | tee "$OUT/eval.txt"
+      tar czf "$OUT/eval.tgz" -C /tmp eval ;;
+    gather)
+      log gather
+      for variant in base ind ext; do
+        while ! grep -q finished /tmp/fit_$variant.log 2>/dev/null; do sleep 5; done
+        tail -3 /tmp/fit_$variant.log
+      done
+      tar czf "$OUT/fits.tgz" --exclude=tb -C /tmp fit_base fit_ind fit_ext ;;
   esac
 done
 log done
+# at most 8 files come back from a device call: pack this call's small files into one tarball
+( cd "$OUT" && files=$(ls | grep -v '\.tgz$') && [ -n "$files" ] && tar czf small.tgz $files && rm -f $files ) || true

@@ -6,6 +6,7 @@ import typer
 
 from kresl_warp.cli import bench as _bench
 from kresl_warp.cli import collect as _collect
+from kresl_warp.cli import evaluate as _eval
 from kresl_warp.cli import fit_kernel as _fit_kernel
 from kresl_warp.cli import train as _train
 from kresl_warp.cli.analyze import analyze_app
@@ -29,6 +30,7 @@ app.command("collect")(_collect.collect)
 app.command("fit-kernel")(_fit_kernel.fit_kernel)
 app.command("train")(_train.train)
 app.command("bench")(_bench.bench)
+app.command("eval")(_eval.eval_cmd)
 app.add_typer(terrain_app, name="terrain")
 app.add_typer(analyze_app, name="analyze")
 

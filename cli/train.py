@@ -30,12 +30,16 @@ def train(
     preset: str = typer.Option(None, "--preset", help="paper (the SPEC's PPO numbers) or fast (GPU-scaled); "
                                "default fast"),
     terrain: str = typer.Option(None, "--terrain", help="Training terrain (default training_mix)"),
+    minutes: float = typer.Option(None, "--minutes", help="Also stop after this many minutes of training "
+                                  "(checkpoint and export as at the end)"),
 ) -> None:
     """Train the residual agent with PPO (rsl-rl-lib): TensorBoard logs, atomic checkpoints,
     Ctrl-C saves, --resume continues; ONNX + TorchScript policy and a learning curve at the end."""
     from kresl_warp import train as tr
 
     try:
+        if minutes is not None and minutes <= 0:
+            raise BadInput(f"--minutes must be > 0, got {minutes}")
         if envs is not None and envs <= 0:
             raise BadInput(f"--envs must be > 0, got {envs}")
         total = tr.parse_steps(steps) if steps is not None else None
@@ -74,12 +78,15 @@ def train(
 
         prior = load_prior(kernel, str(wp.device_to_torch(dev)))
         cfg.kernel = str(Path(kernel).resolve())
+        if minutes is not None:
+            cfg.max_minutes = float(minutes)
     except BadInput as exc:
         fail(str(exc))
 
     words = ["kresl", "train", "--kernel", cfg.kernel, "--steps", str(cfg.total_steps), "--envs", str(cfg.num_envs),
              "--device", dev, "--seed", str(cfg.seed), "--out", str(out), "--preset", cfg.preset,
-             "--terrain", cfg.env.terrain] + (["--resume"] if resume else [])
+             "--terrain", cfg.env.terrain] + (["--resume"] if resume else []) + (
+                 ["--minutes", str(minutes)] if minutes is not None else [])
     typer.echo(tr.config_summary(cfg), err=True)
     trainer = tr.Trainer(cfg, out, prior, resume=resume, command=shlex.join(words),
                          log=lambda line: typer.echo(line, err=True))

@@ -121,6 +121,9 @@ class TrainConfig:
     save_interval: int = 50
     """Iterations between checkpoints (``checkpoint.pt`` plus a snapshot under ``checkpoints/``);
     one is always written at the end and on Ctrl-C."""
+    max_minutes: float | None = None
+    """Stop (checkpoint, export, curve as at the end) once training has run this long, wall
+    clock over all sessions of the run; ``None``: only ``total_steps`` ends it."""
     random_episode_start: bool = True
     """Start the first episodes at random lengths so time-outs do not come all at once."""
     kernel: str = ""
@@ -320,8 +323,26 @@ def build_actor(rsl_cfg: dict, obs_dim: int, num_actions: int, device: str = "cp
     return cls(obs, {"actor": ["policy"]}, "actor", num_actions, **actor_cfg).to(device)
 
 
+POLICY_KIND = "kresl-policy"
+"""``format`` of a slim policy file (actor weights + its rsl-rl config), see :func:`save_policy`."""
+
+
+def _load_weights(path: Path, device: str) -> dict:
+    """``torch.load(path, weights_only=True)``; a missing, corrupt or foreign file is a :class:`BadInput`."""
+    if not path.is_file():
+        raise BadInput(f"policy checkpoint {path} does not exist")
+    try:
+        obj = torch.load(path, map_location=device, weights_only=True)
+    except Exception as exc:  # truncated zip, refused pickle, ...
+        raise BadInput(f"{path} is not a readable checkpoint ({type(exc).__name__})") from None
+    if not isinstance(obj, dict) or obj.get("format") not in (RUN_KIND, POLICY_KIND):
+        raise BadInput(f"{path} is not a kresl train checkpoint or policy file")
+    return obj
+
+
 def load_policy(path: str | os.PathLike, device: str = "cpu"):
-    """The actor of a checkpoint (``checkpoint.pt`` or a run directory), in eval mode.
+    """The actor of a ``kresl train`` checkpoint (``checkpoint.pt`` or its run directory) or of a
+    slim policy file (:func:`save_policy`), in eval mode. Loaded with ``weights_only=True``.
 
     Returns an rsl-rl ``MLPModel``; ``policy(TensorDict({"policy": obs}))`` gives the
     deterministic actions (num_envs, 12).
@@ -331,10 +352,28 @@ def load_policy(path: str | os.PathLike, device: str = "cpu"):
     path = Path(path)
     if path.is_dir():
         path = path / CHECKPOINT
-    ckpt = torch.load(path, map_location=device, weights_only=False)
+    ckpt = _load_weights(path, device)
+    state = ckpt["actor_state_dict"] if ckpt["format"] == POLICY_KIND else ckpt["alg"]["actor_state_dict"]
     actor = build_actor(ckpt["rsl_rl_cfg"], OBS_DIM, 12, device)
-    actor.load_state_dict(ckpt["alg"]["actor_state_dict"])
+    try:
+        actor.load_state_dict(state)
+    except RuntimeError as exc:
+        raise BadInput(f"{path}: actor weights do not match its config ({str(exc).splitlines()[0]})") from None
     return actor.eval()
+
+
+def save_policy(checkpoint: str | os.PathLike, dst: str | os.PathLike, meta: dict | None = None) -> Path:
+    """Write the actor of a training checkpoint as a slim policy file (no optimizer, no critic),
+    atomically. Returns ``dst``."""
+    src = Path(checkpoint)
+    if src.is_dir():
+        src = src / CHECKPOINT
+    ckpt = _load_weights(src, "cpu")
+    obj = {"format": POLICY_KIND, "rsl_rl_cfg": ckpt["rsl_rl_cfg"], "meta": meta or {},
+           "actor_state_dict": ckpt["alg"]["actor_state_dict"] if ckpt["format"] == RUN_KIND else ckpt["actor_state_dict"]}
+    dst = Path(dst)
+    _atomic_torch_save(obj, dst)
+    return dst
 
 
 def export_policy(actor, out_dir: Path) -> tuple[Path, Path]:
@@ -344,7 +383,11 @@ def export_policy(actor, out_dir: Path) -> tuple[Path, Path]:
 
     from kresl_warp.envs.observation import OBS_DIM
 
-    onnx_model = actor.as_onnx(verbose=False).to("cpu").eval()
+    import inspect
+
+    # rsl-rl-lib 5.5.1 takes ``verbose``, 5.5.2 takes no argument
+    kw = {"verbose": False} if "verbose" in inspect.signature(actor.as_onnx).parameters else {}
+    onnx_model = actor.as_onnx(**kw).to("cpu").eval()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)  # torch.jit: asked for, still works
         jit_model = torch.jit.script(actor.as_jit().to("cpu").eval())
@@ -538,7 +581,7 @@ class Trainer:
         return path
 
     def _load_checkpoint(self) -> None:
-        ckpt = torch.load(self.out / CHECKPOINT, map_location=self.env.device, weights_only=False)
+        ckpt = _load_weights(self.out / CHECKPOINT, self.env.device)
         if ckpt.get("format") != RUN_KIND:
             raise BadInput(f"{self.out / CHECKPOINT} is not a kresl train checkpoint")
         self.alg.load(ckpt["alg"], None, strict=True)
@@ -621,7 +664,7 @@ class Trainer:
                 obs = self.env.get_observations()
                 self.env.pop_stats()
                 self.alg.train_mode()
-                while self.iteration < self.cfg.num_iterations and not stop.requested:
+                while self.iteration < self.cfg.num_iterations and not stop.requested and not self._out_of_time():
                     obs, row = self._iteration(obs, stop)
                     if row is None:  # stopped mid-rollout: that rollout is dropped
                         break
@@ -640,6 +683,10 @@ class Trainer:
             if writer is not None:
                 writer.close()
         return TrainResult(self.out, self.iteration, self.env_steps, interrupted, last)
+
+    def _out_of_time(self) -> bool:
+        m = self.cfg.max_minutes
+        return m is not None and self.wall_s >= 60.0 * m
 
     def _iteration(self, obs, stop) -> tuple:
         alg, env = self.alg, self.env

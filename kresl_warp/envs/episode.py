@@ -375,6 +375,54 @@ def target_kernel(
     target[i, 1] = ty
 
 
+@wp.kernel
+def plan_respawn_kernel(
+    mask: wp.array(dtype=wp.int32),
+    starts: wp.array(dtype=wp.vec4),
+    init_height: float,
+    episode_index: wp.array(dtype=wp.int32),
+    reset_pos: wp.array(dtype=wp.vec3),
+    reset_yaw: wp.array(dtype=float),
+    ground_z: wp.array(dtype=float),
+    arena: wp.array(dtype=wp.vec3),
+):
+    """Evaluation counterpart of :data:`respawn_kernel`: every episode of env ``i`` starts at the
+    planned ``starts[i] = (x, y, ground z, yaw)``, targets unbounded. Launch with ``dim=num_envs``."""
+    i = wp.tid()
+    if mask[i] == 0:
+        return
+    episode_index[i] = episode_index[i] + 1
+    s = starts[i]
+    reset_pos[i] = wp.vec3(s[0], s[1], s[2] + init_height)
+    reset_yaw[i] = s[3]
+    ground_z[i] = s[2]
+    arena[i] = wp.vec3(s[0], s[1], UNBOUNDED)
+
+
+@wp.kernel
+def plan_target_kernel(
+    mask: wp.array(dtype=wp.int32),
+    targets_reached: wp.array(dtype=wp.int32),
+    plan: wp.array3d(dtype=float),
+    target: wp.array2d(dtype=float),
+):
+    """Evaluation counterpart of :data:`target_kernel`: the next planned target,
+    ``plan[i, min(targets_reached[i], K - 1)]``, where ``mask != 0``. Launch with ``dim=num_envs``.
+
+    Args:
+        mask: envs that get a new target. Shape: (num_envs,), int32
+        targets_reached: targets reached so far in the episode. Shape: (num_envs,), int32
+        plan: planned targets (world xy) [m]. Shape: (num_envs, K, 2)
+        target: out, planar target [m]. Shape: (num_envs, 2)
+    """
+    i = wp.tid()
+    if mask[i] == 0:
+        return
+    k = wp.min(targets_reached[i], plan.shape[1] - 1)
+    target[i, 0] = plan[i, k, 0]
+    target[i, 1] = plan[i, k, 1]
+
+
 # ----------------------------------------------------------------------------------------------
 # Host side: where episodes start
 # ----------------------------------------------------------------------------------------------

@@ -68,6 +68,9 @@ class ResidualEnv(VecEnv):
         cfg: environment configuration (``cfg.sim.num_envs`` envs on ``cfg.sim.device``).
         prior: the frozen kernel (see :mod:`kresl_warp.envs.prior`), on the matching torch device.
         terrain: a terrain object overriding ``cfg.terrain`` (``None``: build ``cfg.terrain``).
+        plan: evaluation mode (``kresl eval``): ``(starts (num_envs, 4) = x, y, ground z, yaw;
+            targets (num_envs, K, 2))`` — every episode of env ``i`` starts at ``starts[i]`` and
+            follows ``targets[i]`` in order instead of random spawns and targets.
     """
 
     num_actions = NUM_JOINTS
@@ -75,7 +78,7 @@ class ResidualEnv(VecEnv):
     num_obs = OBS_DIM
     """54, see :mod:`kresl_warp.envs.observation`."""
 
-    def __init__(self, cfg: ResidualEnvConfig, prior: torch.nn.Module, terrain=None):
+    def __init__(self, cfg: ResidualEnvConfig, prior: torch.nn.Module, terrain=None, plan=None):
         from kresl_warp.sim import World
 
         self.env_cfg = cfg
@@ -90,6 +93,7 @@ class ResidualEnv(VecEnv):
         if terrain is None:
             terrain = make_terrain_for(cfg)
         self.terrain = terrain
+        self.plan = plan
         self._setup_streams()
 
         with self._on_stream():
@@ -134,6 +138,13 @@ class ResidualEnv(VecEnv):
         plan = ep.SpawnPlan.for_terrain(self.terrain, cfg.target_margin)
         self.spawn_plan = plan
         self._spawn_points, self._pool_a, self._pool_b = plan.to_device(d)
+        if self.plan is not None:
+            starts, targets = (np.asarray(a, dtype=np.float32) for a in self.plan)
+            if starts.shape != (n, 4) or targets.ndim != 3 or targets.shape[0] != n or targets.shape[2] != 2:
+                raise ValueError(f"plan must be starts ({n}, 4) and targets ({n}, K, 2); got {starts.shape}, "
+                                 f"{targets.shape}")
+            self._plan_starts = wp.array(starts, dtype=wp.vec4, device=d)
+            self._plan_targets = wp.array(targets, dtype=float, device=d)
         self.episode_index = z(n, dtype=wp.int32, device=d)
         self.episode_step = z(n, dtype=wp.int32, device=d)
         """Control steps into the current episode. Shape: (num_envs,), int32."""
@@ -274,22 +285,30 @@ class ResidualEnv(VecEnv):
         w, c, n, d = self.world, self.env_cfg, self.num_envs, self.wp_device
         wp.launch(ep.clear_episode_kernel, dim=n, inputs=[mask],
                   outputs=[self.episode_step, self.targets_reached, self.contact_run], device=d)
-        wp.launch(
-            ep.respawn_kernel, dim=n,
-            inputs=[mask, int(c.seed) + 1, self._spawn_points, self._pool_a, self._pool_b,
-                    float(self.spawn_plan.frac_a), float(self.spawn_plan.arena_half), float(c.sim.init_height)],
-            outputs=[self.episode_index, w.reset_pos, w.reset_yaw, self.ground_z, self.arena], device=d,
-        )
+        if self.plan is None:
+            wp.launch(
+                ep.respawn_kernel, dim=n,
+                inputs=[mask, int(c.seed) + 1, self._spawn_points, self._pool_a, self._pool_b,
+                        float(self.spawn_plan.frac_a), float(self.spawn_plan.arena_half), float(c.sim.init_height)],
+                outputs=[self.episode_index, w.reset_pos, w.reset_yaw, self.ground_z, self.arena], device=d,
+            )
+        else:
+            wp.launch(ep.plan_respawn_kernel, dim=n, inputs=[mask, self._plan_starts, float(c.sim.init_height)],
+                      outputs=[self.episode_index, w.reset_pos, w.reset_yaw, self.ground_z, self.arena], device=d)
         w.reset(mask)
         wp.launch(cmd_k.command_reset, dim=n, inputs=[mask], outputs=[self.command, self.cmd_phase], device=d)
         wp.launch(gait_k.gait_reset, dim=n, inputs=[self.gait_t, mask, 0.0], device=d)
         wp.launch(lpf_reset, dim=(n, NUM_JOINTS), inputs=[mask, self.r_lpf, 0.0], device=d)
         lo, hi = c.target_distance
-        wp.launch(
-            ep.target_kernel, dim=n,
-            inputs=[w.root_tf, need_target, int(c.seed) + 2, float(lo), float(hi), self.arena],
-            outputs=[self.target_count, self.target], device=d,
-        )
+        if self.plan is None:
+            wp.launch(
+                ep.target_kernel, dim=n,
+                inputs=[w.root_tf, need_target, int(c.seed) + 2, float(lo), float(hi), self.arena],
+                outputs=[self.target_count, self.target], device=d,
+            )
+        else:
+            wp.launch(ep.plan_target_kernel, dim=n, inputs=[need_target, self.targets_reached, self._plan_targets],
+                      outputs=[self.target], device=d)
         wp.launch(
             cmd_k.command_step, dim=n, inputs=[w.root_tf, w.root_tf, self.target, self.cmd_params],
             outputs=[self.command, self.cmd_phase, self.cmd_distance, self.cmd_reached], device=d,

@@ -17,6 +17,11 @@ def kernel_path(variant: str = "base") -> Path:
     return HERE / f"kernel_{variant}.pt"
 
 
+def agent_path() -> Path:
+    """The shipped residual policy (a slim ``kresl train`` actor file, see ``train.save_policy``)."""
+    return HERE / "agent.pt"
+
+
 def ship_kernel(fit_dir: str | Path, variant: str, command: str) -> Path:
     """Copy ``fit_dir/kernel.pt`` here as kernel_<variant>.pt with a JSON of provenance and metrics."""
     fit_dir = Path(fit_dir)

@@ -1,0 +1,255 @@
+"""``kresl eval``: the paper's evaluation (terrain courses x controllers, push sweep), one command.
+
+Runs on the shipped weights by default (``kresl_warp/pretrained/kernel_base.pt`` and
+``agent.pt``); prints a rich table and writes ``eval.json``, ``eval.md`` and PNGs (trajectories
+over each terrain's height map, the push sweep) into ``--out``.
+"""
+
+from __future__ import annotations
+
+import os
+import shlex
+import sys
+import time
+from pathlib import Path
+
+import typer
+
+from kresl_warp.cli.common import BadInput, check_device, fail
+
+
+def _parse_sets(items: list[str] | None) -> dict[str, str]:
+    out = {}
+    for item in items or []:
+        if "=" not in item:
+            raise BadInput(f"--set expects key=value, got {item!r}")
+        k, v = item.split("=", 1)
+        out[k.strip()] = v.strip()
+    return out
+
+
+def _default_workers() -> int:
+    return max(1, min((os.cpu_count() or 1) - 1, 15))
+
+
+def eval_cmd(
+    terrain: str = typer.Option(None, "--terrain", help="tabletop|seesaw|sinusoidal|stairs|flat|all "
+                                "(default all, or none with --pushes)"),
+    controller: str = typer.Option("all", "--controller", help="mpc|kernel|kernel+agent|all"),
+    episodes: int = typer.Option(16, "--episodes", help="Episodes per terrain and controller (4 start "
+                                 "locations, repeated with small perturbations)"),
+    pushes: bool = typer.Option(False, "--pushes", help="Run the push-recovery sweep (flat ground, 250..900 N)"),
+    attempts: int = typer.Option(10, "--attempts", help="Push-sweep attempts per force and controller"),
+    time_per_target: float = typer.Option(20.0, "--time-per-target", help="Seconds allowed per target"),
+    kernel: Path = typer.Option(None, "--kernel", help="Kernel checkpoint (default: the shipped kernel-base)"),
+    agent: Path = typer.Option(None, "--agent", help="Residual policy: a kresl train run dir, checkpoint or "
+                               "policy file (default: the shipped agent)"),
+    device: str = typer.Option("cpu", "--device", help="Warp device: cpu or cuda:N"),
+    seed: int = typer.Option(0, "--seed", help="Seed of start perturbations and pushes"),
+    workers: int = typer.Option(None, "--workers", help="MPC QP worker processes (default: cores - 1, max 15)"),
+    out: Path = typer.Option(Path("runs/eval"), "--out", help="Output folder"),
+    sets: list[str] = typer.Option(None, "--set", help="Terrain parameter override key=value (repeatable)"),
+    video: Path = typer.Option(None, "--video", help="Render one episode per controller to this .mp4"),
+    jobs: int = typer.Option(1, "--jobs", help="Run terrains and the push sweep in this many parallel "
+                             "processes (each gets a share of --workers); 1: all in this process"),
+) -> None:
+    """Evaluate MPC, kernel and kernel + residual agent on the paper's terrains and under pushes."""
+    import warp as wp
+
+    wp.config.quiet = True
+    from kresl_warp.evaluation import protocol as pr
+    from kresl_warp.evaluation.runners import CONTROLLERS
+
+    try:
+        if episodes < 1:
+            raise BadInput(f"--episodes must be >= 1, got {episodes}")
+        if attempts < 1:
+            raise BadInput(f"--attempts must be >= 1, got {attempts}")
+        if time_per_target <= 0:
+            raise BadInput(f"--time-per-target must be > 0, got {time_per_target}")
+        if jobs < 1:
+            raise BadInput(f"--jobs must be >= 1, got {jobs}")
+        if workers is not None and workers < 0:
+            raise BadInput(f"--workers must be >= 0, got {workers}")
+        ctrls = list(CONTROLLERS) if controller == "all" else [controller]
+        if controller != "all" and controller not in CONTROLLERS:
+            raise BadInput(f"unknown controller {controller!r}; choose from: {', '.join(CONTROLLERS)}, all")
+        if terrain is None:
+            terrain = None if pushes else "all"
+        names = [] if terrain is None else (list(pr.EVAL_TERRAINS) if terrain == "all" else [terrain])
+        overrides = _parse_sets(sets)
+        from kresl_warp.terrains.registry import make_terrain
+
+        terrains = {}
+        for name in names:
+            if name not in pr.EVAL_TERRAINS:
+                raise BadInput(f"unknown terrain {name!r}; choose from: {', '.join(pr.EVAL_TERRAINS)}, all")
+            t = make_terrain(name, overrides)
+            terrains[name] = None if name == "flat" and not overrides else t
+        if overrides and not names:
+            raise BadInput("--set changes a terrain; give --terrain too")
+        if video is not None and video.suffix.lower() != ".mp4":
+            raise BadInput(f"--video must name an .mp4 file, got {video}")
+        if video is not None and not names:
+            raise BadInput("--video renders a terrain episode; give --terrain too")
+        dev = check_device(device)
+        import warp as wp
+
+        tdev = str(wp.device_to_torch(dev))
+        if tdev.startswith("cuda"):
+            import torch
+
+            if not torch.cuda.is_available():
+                raise BadInput(f"torch on this machine has no CUDA, so --device {dev} cannot run the kernel")
+        from kresl_warp import pretrained
+        from kresl_warp.envs.prior import load_prior
+        from kresl_warp.train import load_policy
+
+        kernel = kernel or pretrained.kernel_path("base")
+        needs_kernel = any(c != "mpc" for c in ctrls)
+        prior = load_prior(kernel, tdev) if needs_kernel else None
+        policy = None
+        if "kernel+agent" in ctrls:
+            agent = agent or pretrained.agent_path()
+            if not Path(agent).exists():
+                raise BadInput(f"residual policy {agent} not found (train one with `kresl train`, or pass --agent)")
+            policy = load_policy(agent, tdev)
+        nworkers = _default_workers() if workers is None else workers
+    except BadInput as exc:
+        fail(str(exc))
+
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.table import Table
+
+    console = Console(stderr=True)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    results, sweep = [], None
+    units = list(terrains) + (["pushes"] if pushes else [])
+    if jobs > 1 and len(units) > 1:
+        args = dict(controller=controller, episodes=episodes, attempts=attempts, time_per_target=time_per_target,
+                    kernel=kernel, agent=agent if policy is not None else None, device=dev, seed=seed, sets=sets)
+        results, sweep = _run_parallel(units, out, min(jobs, len(units)), nworkers, args, console)
+    else:
+        recorders = None
+        if video is not None:
+            try:
+                from kresl_warp.evaluation.video import VideoRecorder
+            except Exception as exc:  # missing optional dependency
+                fail(f"--video needs the video extra ({exc}); pip install -e '.[video]'")
+            recorders = {c: (lambda world: VideoRecorder(world, env=0)) for c in ctrls}
+        with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                      TimeElapsedColumn(), console=console, transient=False) as bar:
+            tasks: dict[str, int] = {}
+
+            def progress(label: str, k: int, total: int) -> None:
+                if label not in tasks:
+                    tasks[label] = bar.add_task(label, total=total)
+                bar.update(tasks[label], completed=k)
+
+            for i, (name, t) in enumerate(terrains.items()):
+                r = pr.evaluate_terrain(name, t, ctrls, episodes=episodes, device=dev, seed=seed,
+                                        time_per_target=time_per_target, kernel=prior, policy=policy,
+                                        workers=nworkers, progress=progress,
+                                        video_recorders=recorders if i == 0 else None)
+                results.append(r)
+                png = out / f"trajectories_{name}.png"
+                tmp = out / f".{png.name}.tmp.png"
+                pr.plot_trajectories(r, t, tmp)
+                tmp.replace(png)
+            if pushes:
+                sweep = pr.push_sweep(ctrls, attempts=attempts, device=dev, seed=seed, kernel=prior, policy=policy,
+                                      time_per_target=time_per_target, workers=nworkers, progress=progress)
+                tmp = out / ".push_sweep.tmp.png"
+                pr.plot_push_sweep(sweep, tmp)
+                tmp.replace(out / "push_sweep.png")
+    wall = time.time() - t0
+
+    meta = {"command": shlex.join(["kresl", "eval", *sys.argv[1:]]) if sys.argv else "kresl eval",
+            "device": dev, "seed": seed, "episodes": episodes, "time_per_target": time_per_target,
+            "kernel": str(kernel), "agent": str(agent) if policy is not None else None, "wall_s": wall,
+            "overrides": overrides}
+    md = [f"# kresl eval\n\n`{meta['command']}` — {dev}, {wall:.0f} s\n"]
+    if results:
+        table = Table(title="terrain courses (mean ± std over episodes)")
+        for h in pr.TERRAIN_HEADER:
+            table.add_column(h, justify="left" if h in ("terrain", "controller") else "right")
+        rows = pr.terrain_rows(results)
+        for row in rows:
+            table.add_row(*row)
+        Console(width=max(Console().width, 130)).print(table)
+        md.append(pr.markdown_table(pr.TERRAIN_HEADER, rows))
+    if sweep is not None:
+        header, rows = pr.push_rows(sweep)
+        table = Table(title=f"push sweep: success per force [N] ({attempts} attempts)")
+        for h in header:
+            table.add_column(h, justify="right")
+        for row in rows:
+            table.add_row(*row)
+        Console(width=max(Console().width, 130)).print(table)
+        md.append("\n## Push sweep (success = target reached)\n\n" + pr.markdown_table(header, rows))
+    pr.write_json(out / "eval.json", pr.json_ready(results, sweep, meta) if jobs == 1 or len(units) < 2
+                  else {"meta": meta, "terrains": results, "push_sweep": sweep})
+    from kresl_warp.config import atomic_write_text
+
+    atomic_write_text(out / "eval.md", "\n".join(md))
+    if video is not None and results and results[0]["controllers"] and "recorder" in next(
+            iter(results[0]["controllers"].values())):
+        from kresl_warp.evaluation.video import write_video
+
+        segs = [(n, c["recorder"]) for n, c in results[0]["controllers"].items() if c.get("recorder") is not None]
+        write_video(video, segs)
+        console.print(f"video: {video}")
+    console.print(f"wrote {out}/eval.json, eval.md and PNGs ({wall:.0f} s)")
+
+
+def _run_parallel(units: list[str], out: Path, jobs: int, workers: int, args: dict, console) -> tuple[list, dict]:
+    """Run each unit (a terrain, or "pushes") as its own ``kresl eval`` process, ``jobs`` at a
+    time, into ``out/.parts/UNIT``; move their PNGs into ``out`` and return (terrain results,
+    push sweep) read back from their ``eval.json``."""
+    import json
+    import shutil
+    import subprocess
+
+    parts = out / ".parts"
+    per = max(workers // jobs, 1) if workers > 0 else 0
+    procs: list[tuple[str, subprocess.Popen, Path]] = []
+    pending = list(units)
+    done: dict[str, dict] = {}
+    while pending or procs:
+        while pending and len(procs) < jobs:
+            unit = pending.pop(0)
+            d = parts / unit
+            if d.exists():
+                shutil.rmtree(d)
+            cmd = [sys.executable, "-m", "kresl_warp.cli.app", "eval", "--controller", args["controller"],
+                   "--episodes", str(args["episodes"]), "--attempts", str(args["attempts"]),
+                   "--time-per-target", str(args["time_per_target"]), "--kernel", str(args["kernel"]),
+                   "--device", args["device"], "--seed", str(args["seed"]), "--workers", str(per), "--out", str(d)]
+            cmd += ["--pushes"] if unit == "pushes" else ["--terrain", unit]
+            if args["agent"] is not None:
+                cmd += ["--agent", str(args["agent"])]
+            for item in (args["sets"] or []) if unit != "pushes" else []:
+                cmd += ["--set", item]
+            d.mkdir(parents=True, exist_ok=True)
+            log = open(d / "log.txt", "w")
+            procs.append((unit, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT), d))
+            console.print(f"started {unit}")
+        time.sleep(1.0)
+        for item in list(procs):
+            unit, p, d = item
+            if p.poll() is None:
+                continue
+            procs.remove(item)
+            if p.returncode != 0:
+                tail = (d / "log.txt").read_text().strip().splitlines()[-1:] or ["(no output)"]
+                fail(f"eval of {unit} failed (exit {p.returncode}): {tail[0]}")
+            done[unit] = json.loads((d / "eval.json").read_text())
+            for png in d.glob("*.png"):
+                png.replace(out / png.name)
+            console.print(f"finished {unit}")
+    results = [r for u in units if u != "pushes" for r in done[u]["terrains"]]
+    sweep = done["pushes"]["push_sweep"] if "pushes" in done else None
+    shutil.rmtree(parts, ignore_errors=True)
+    return results, sweep

@@ -1,0 +1,292 @@
+"""The evaluation protocol of the paper, batched: terrain courses and the push-recovery sweep.
+
+:func:`evaluate_terrain` runs every episode of one terrain and controller side by side (one env
+per episode) until each has ended (see :mod:`~kresl_warp.evaluation.tracker`), then reduces them
+to the paper's metrics: reward per step, targets reached, success (all targets) and fall rate,
+each mean ± std over episodes. :func:`push_sweep` walks the robot on flat ground to one target
+3 m ahead and pushes it 2 s after the start, once per episode, with each force of 250..900 N
+(step 50) in a random horizontal direction at a random point of the trunk's surface, 10 attempts
+per force and controller; success = target reached. Results are plain dicts (JSON-ready).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from kresl_warp.evaluation.plan import EvalPlan, protocol_plan
+from kresl_warp.evaluation.runners import make_runner
+from kresl_warp.evaluation.tracker import END_NAMES, EpisodeTracker
+
+EVAL_TERRAINS = ("tabletop", "seesaw", "sinusoidal", "stairs", "flat")
+"""Terrains of ``kresl eval --terrain all`` (the paper's four courses, then flat ground)."""
+
+PUSH_FORCES = tuple(range(250, 901, 50))
+"""Push magnitudes of the sweep [N]."""
+
+PAPER_SUCCESS = {
+    "mpc": {"tabletop": 0.5, "seesaw": 0.0, "stairs": 0.0, "sinusoidal": 0.25},
+    "kernel": {"tabletop": 0.0, "seesaw": 0.0, "stairs": 0.0, "sinusoidal": 0.0},
+    "kernel+agent": {"tabletop": 1.0, "seesaw": 1.0, "stairs": 0.9375, "sinusoidal": 0.9375},
+}
+"""The paper's success rates (SPEC "Evaluation protocol")."""
+
+PAPER_PUSH = {
+    "mpc": (1.0, .8, .9, .7, .5, .3, .4, 1.0, .4, .1, .2, 0, 0, 0),
+    "kernel+agent": (1, 1, 1, 1, .9, .8, .9, .8, .7, .4, .8, .6, .3, .2),
+}
+"""The paper's push-sweep success per force of :data:`PUSH_FORCES`."""
+
+TRAJ_EVERY = 20
+"""Control steps between recorded trajectory points (0.1 s)."""
+
+Progress = Callable[[str, int, int], None]
+
+
+def _mean_std(x: np.ndarray) -> tuple[float, float]:
+    x = np.asarray(x, dtype=np.float64)
+    return float(x.mean()), float(x.std())
+
+
+def summarize(res: dict[str, np.ndarray]) -> dict:
+    """Per-episode results -> the paper's metrics, each ``[mean, std]`` over episodes."""
+    return {
+        "episodes": int(len(res["end"])),
+        "reward_per_step": _mean_std(res["reward_per_step"]),
+        "targets": _mean_std(res["targets"]),
+        "success": _mean_std(res["success"]),
+        "fall": _mean_std(res["fell"]),
+        "ends": {name: int(np.sum(res["end"] == code)) for code, name in END_NAMES.items()},
+    }
+
+
+def run_episodes(runner, plan: EvalPlan, time_per_target: float, *, label: str = "", progress: Progress | None = None,
+                 pushes: dict | None = None, recorder=None) -> tuple[dict, np.ndarray]:
+    """Step ``runner`` until every episode of ``plan`` has ended (or ``time_per_target`` x targets
+    elapsed). ``pushes``: ``{"step": k, "force": (E, 3), "point": (E, 3), "duration": s}``, one
+    push at control step k. Returns (per-episode results, trunk xy every :data:`TRAJ_EVERY`
+    steps (T, E, 2))."""
+    w = runner.world
+    dt = w.cfg.control_dt
+    limit = max(int(round(time_per_target / dt)), 1)
+    tracker = EpisodeTracker(w.num_envs, w.device, plan.num_targets, limit)
+    max_steps = limit * plan.num_targets + 1
+    traj = []
+    for k in range(max_steps):
+        if pushes is not None and k == pushes["step"]:
+            w.push(pushes["force"], pushes["point"], pushes["duration"])
+        runner.step()
+        tracker.update(runner.fall, runner.reached, runner.blown_up, runner.reward)
+        if recorder is not None:
+            recorder.capture(k, plan.targets[recorder.env], label)
+        if k % TRAJ_EVERY == 0:
+            traj.append(w.numpy_state()["root_pos"][:, :2].copy())
+            if progress:
+                progress(label, k + 1, max_steps)
+            if k % (5 * TRAJ_EVERY) == 0 and tracker.all_done():
+                break
+    if progress:
+        progress(label, max_steps, max_steps)
+    return tracker.results(), np.asarray(traj)
+
+
+def evaluate_terrain(terrain_name: str, terrain, controllers: list[str], *, episodes: int, device: str, seed: int,
+                     time_per_target: float, kernel, policy, workers: int = 0, progress: Progress | None = None,
+                     video_recorders: dict | None = None) -> dict:
+    """All ``controllers`` on one terrain. Returns ``{"plan": ..., "controllers": {name: {"summary",
+    "episodes", "trajectory"}}}``; ``video_recorders`` (optional): controller -> a callable that
+    makes a recorder for a runner's world."""
+    plan = protocol_plan(terrain, episodes, seed)
+    out: dict = {"terrain": terrain_name, "episodes": episodes, "time_per_target": time_per_target,
+                 "plan": {"starts": plan.starts.tolist(), "targets": plan.targets.tolist()}, "controllers": {}}
+    episode_s = time_per_target * plan.num_targets + 10.0
+    for name in controllers:
+        runner = make_runner(name, plan, terrain_name, terrain, kernel=kernel, policy=policy, device=device,
+                             seed=seed, workers=workers, episode_s=episode_s)
+        rec = video_recorders[name](runner.world) if video_recorders and name in video_recorders else None
+        try:
+            res, traj = run_episodes(runner, plan, time_per_target, label=f"{terrain_name} {name}",
+                                     progress=progress, recorder=rec)
+        finally:
+            runner.close()
+        out["controllers"][name] = {
+            "summary": summarize(res),
+            "episodes": {k: np.asarray(v).tolist() for k, v in res.items()},
+            "trajectory": traj,
+            "recorder": rec,
+        }
+    return out
+
+
+def random_trunk_points(rng: np.random.Generator, n: int) -> np.ndarray:
+    """Uniform random points on the trunk box's surface, trunk frame [m]. Shape: (n, 3)."""
+    from kresl_warp.sim import TRUNK_HALF
+
+    h = np.asarray(TRUNK_HALF)
+    areas = np.array([h[1] * h[2], h[0] * h[2], h[0] * h[1]])
+    axis = rng.choice(3, size=n, p=areas / areas.sum())
+    p = rng.uniform(-1.0, 1.0, size=(n, 3)) * h
+    p[np.arange(n), axis] = np.where(rng.random(n) < 0.5, -1.0, 1.0) * h[axis]
+    return p
+
+
+def push_plan(forces, attempts: int, seed: int, distance: float = 3.0) -> tuple[EvalPlan, np.ndarray, np.ndarray]:
+    """The sweep's episodes: for each force ``attempts`` episodes on flat ground, facing one target
+    ``distance`` m ahead. Returns (plan, world-frame push forces (E, 3), trunk points (E, 3))."""
+    forces = np.repeat(np.asarray(forces, dtype=np.float64), attempts)
+    n = len(forces)
+    rng = np.random.default_rng(seed)
+    starts = np.zeros((n, 4))
+    targets = np.zeros((n, 1, 2))
+    targets[:, 0, 0] = distance
+    ang = rng.uniform(-np.pi, np.pi, n)
+    f = np.column_stack([forces * np.cos(ang), forces * np.sin(ang), np.zeros(n)])
+    plan = EvalPlan(starts=starts, targets=targets, start_index=np.zeros(n, dtype=int))
+    return plan, f, random_trunk_points(rng, n)
+
+
+def push_sweep(controllers: list[str], *, attempts: int, device: str, seed: int, kernel, policy,
+               forces=PUSH_FORCES, push_time: float = 2.0, duration: float = 0.3, time_per_target: float = 20.0,
+               workers: int = 0, progress: Progress | None = None) -> dict:
+    """Push-recovery success per force and controller (see the module docstring)."""
+    plan, force, point = push_plan(forces, attempts, seed)
+    out: dict = {"forces": list(map(int, forces)), "attempts": attempts, "push_time": push_time,
+                 "duration": duration, "controllers": {}}
+    for name in controllers:
+        runner = make_runner(name, plan, "flat", None, kernel=kernel, policy=policy, device=device, seed=seed,
+                             workers=workers, episode_s=time_per_target + 10.0)
+        step = int(round(push_time / runner.world.cfg.control_dt))
+        try:
+            res, _ = run_episodes(runner, plan, time_per_target, label=f"push {name}", progress=progress,
+                                  pushes={"step": step, "force": force, "point": point, "duration": duration})
+        finally:
+            runner.close()
+        ok = np.asarray(res["success"], dtype=np.float64).reshape(len(forces), attempts)
+        fell = np.asarray(res["fell"], dtype=np.float64).reshape(len(forces), attempts)
+        out["controllers"][name] = {"success": ok.mean(axis=1).tolist(), "fall": fell.mean(axis=1).tolist()}
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- reports
+def _fmt(ms) -> str:
+    return f"{ms[0]:.3f} ± {ms[1]:.3f}"
+
+
+def terrain_rows(results: list[dict]) -> list[list[str]]:
+    """Table rows: terrain, controller, reward/step, targets, success, fall rate, paper success."""
+    rows = []
+    for r in results:
+        for name, c in r["controllers"].items():
+            s = c["summary"]
+            paper = PAPER_SUCCESS.get(name, {}).get(r["terrain"])
+            rows.append([r["terrain"], name, _fmt(s["reward_per_step"]), _fmt(s["targets"]), _fmt(s["success"]),
+                         _fmt(s["fall"]), "-" if paper is None else f"{paper:g}"])
+    return rows
+
+
+TERRAIN_HEADER = ["terrain", "controller", "reward/step", "targets (of 5)", "success", "fall rate", "paper success"]
+
+
+def push_rows(sweep: dict) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of the push table (success per force), with the paper's rows."""
+    header = ["controller"] + [str(f) for f in sweep["forces"]]
+    rows = [[name] + [f"{v:.1f}" for v in c["success"]] for name, c in sweep["controllers"].items()]
+    if list(sweep["forces"]) == list(PUSH_FORCES):
+        rows += [[f"paper {name}"] + [f"{v:g}" for v in vals] for name, vals in PAPER_PUSH.items()]
+    return header, rows
+
+
+def markdown_table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def json_ready(results: list[dict], sweep: dict | None, meta: dict) -> dict:
+    """Everything but trajectories and recorders, for ``eval.json``."""
+    terr = []
+    for r in results:
+        rr = {k: v for k, v in r.items() if k != "controllers"}
+        rr["controllers"] = {n: {"summary": c["summary"], "episodes": c["episodes"]} for n, c in r["controllers"].items()}
+        terr.append(rr)
+    return {"meta": meta, "terrains": terr, "push_sweep": sweep}
+
+
+def plot_trajectories(result: dict, terrain, path: Path) -> None:
+    """Trunk paths of every episode over the terrain's height map, one panel per controller."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if terrain is None:
+        from kresl_warp.terrains.flat import Flat
+
+        terrain = Flat()
+    names = list(result["controllers"])
+    targets = np.asarray(result["plan"]["targets"])
+    starts = np.asarray(result["plan"]["starts"])
+    allxy = [targets.reshape(-1, 2), starts[:, :2]] + [
+        np.asarray(c["trajectory"]).reshape(-1, 2) for c in result["controllers"].values()]
+    allxy = np.concatenate([a for a in allxy if a.size])
+    lo, hi = allxy.min(axis=0) - 1.0, allxy.max(axis=0) + 1.0
+    xs, ys = np.linspace(lo[0], hi[0], 200), np.linspace(lo[1], hi[1], 200)
+    gx, gy = np.meshgrid(xs, ys)
+    hz = np.asarray(terrain.height_at(np.column_stack([gx.ravel(), gy.ravel()]))).reshape(gx.shape)
+    fig, axes = plt.subplots(1, len(names), figsize=(1.5 + 5.0 * len(names), 4.8), squeeze=False,
+                             layout="constrained")
+    for ax, name in zip(axes[0], names):
+        c = result["controllers"][name]
+        im = ax.imshow(hz, origin="lower", extent=(lo[0], hi[0], lo[1], hi[1]), cmap="terrain", aspect="equal")
+        traj = np.asarray(c["trajectory"])
+        ends = np.asarray(c["episodes"]["end"])
+        steps = np.asarray(c["episodes"]["steps"])
+        for e in range(traj.shape[1] if traj.ndim == 3 else 0):
+            t_end = max(int(steps[e]) // TRAJ_EVERY + 1, 1)
+            p = traj[:t_end, e]
+            ax.plot(p[:, 0], p[:, 1], lw=1.0, color={1: "tab:blue", 2: "tab:red"}.get(int(ends[e]), "tab:orange"))
+            if ends[e] == 2:
+                ax.plot(p[-1, 0], p[-1, 1], "x", color="red", ms=7, mew=2)
+        ax.plot(targets[:, :, 0].ravel(), targets[:, :, 1].ravel(), "*", color="gold", mec="k", ms=10)
+        ax.plot(starts[:, 0], starts[:, 1], "o", color="white", mec="k", ms=5)
+        s = c["summary"]
+        ax.set_title(f"{name}: success {s['success'][0]:.2f}, targets {s['targets'][0]:.1f}")
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+    fig.colorbar(im, ax=axes[0].tolist(), label="ground height [m]", shrink=0.8)
+    fig.suptitle(f"{result['terrain']}: trunk paths (blue: success, red: fall, orange: time-out; * targets)")
+    fig.savefig(path, dpi=110, format="png")
+    plt.close(fig)
+
+
+def plot_push_sweep(sweep: dict, path: Path) -> None:
+    """Success rate vs push force per controller, with the paper's curves dashed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    f = np.asarray(sweep["forces"])
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for name, c in sweep["controllers"].items():
+        ax.plot(f, c["success"], "o-", label=name)
+    if list(f) == list(PUSH_FORCES):
+        for name, vals in PAPER_PUSH.items():
+            ax.plot(f, vals, "--", alpha=0.6, label=f"paper {name}")
+    ax.set_xlabel("push force [N] (0.3 s, random direction and trunk point)")
+    ax.set_ylabel("success (target reached)")
+    ax.set_ylim(-0.05, 1.05)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120, format="png")
+    plt.close(fig)
+
+
+def write_json(path: Path, obj) -> None:
+    from kresl_warp.config import atomic_write_text
+
+    atomic_write_text(path, json.dumps(obj, indent=2) + "\n")

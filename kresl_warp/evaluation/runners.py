@@ -1,0 +1,141 @@
+"""The three evaluated controllers behind one interface, each driving a batched World on a terrain.
+
+* ``mpc`` — the convex-MPC expert (:class:`~kresl_warp.mpc.expert.MPCExpert`), the paper's baseline;
+* ``kernel`` — the frozen kernel alone: the residual environment with zero residual;
+* ``kernel+agent`` — the kernel plus the trained residual policy (deterministic actions).
+
+Every runner follows an :class:`~kresl_warp.evaluation.plan.EvalPlan` (env ``i`` = episode ``i``)
+and, after each :meth:`step`, exposes this step's device flags ``fall``, ``reached``,
+``blown_up`` and the SPEC ``reward`` (same fall test, reach radius and reward for all three), which
+:class:`~kresl_warp.evaluation.tracker.EpisodeTracker` turns into episode results.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+import warp as wp
+
+from kresl_warp.config import PushConfig, SimConfig
+from kresl_warp.envs import episode as ep
+from kresl_warp.envs.config import ResidualEnvConfig
+from kresl_warp.kernels.reward import NUM_TERMS, reward_kernel, reward_params
+
+CONTROLLERS = ("mpc", "kernel", "kernel+agent")
+"""Names accepted by ``kresl eval --controller``."""
+
+
+def sim_config(num_envs: int, device: str, seed: int) -> SimConfig:
+    """The evaluation world: SPEC physics, robots dropped from 0.30 m onto the start point."""
+    return SimConfig(num_envs=num_envs, device=device, seed=seed)
+
+
+class ResidualRunner:
+    """Kernel (``policy=None``: zero residual) or kernel + residual agent, in a
+    :class:`~kresl_warp.envs.ResidualEnv` in plan mode (pushes off unless the sweep asks)."""
+
+    def __init__(self, plan, terrain_name: str, terrain, prior: torch.nn.Module, policy=None, *,
+                 device: str = "cpu", seed: int = 0, episode_s: float = 120.0):
+        from kresl_warp.envs.residual import ResidualEnv
+
+        n = plan.num_episodes
+        cfg = ResidualEnvConfig(sim=sim_config(n, device, seed), push=PushConfig(enabled=False),
+                                terrain=terrain_name, episode_s=episode_s, seed=seed)
+        self.env = ResidualEnv(cfg, prior, terrain=terrain, plan=plan.arrays())
+        self.world = self.env.world
+        self.policy = policy
+        self._obs = self.env.get_observations()
+        self._zeros = torch.zeros((n, self.env.num_actions), device=self.env.device)
+
+    fall = property(lambda self: self.env.fall)
+    reached = property(lambda self: self.env.reached)
+    reward = property(lambda self: self.env.reward)
+    blown_up = property(lambda self: self.world.blown_up)
+    target = property(lambda self: self.env.target)
+
+    def step(self) -> None:
+        with torch.no_grad():
+            actions = self._zeros if self.policy is None else self.policy(self._obs)
+        self._obs, _, _, _ = self.env.step(actions)
+
+    def close(self) -> None:
+        pass
+
+
+class MPCRunner:
+    """The MPC expert on the same plan, with the residual environment's fall test and reward
+    computed by the same kernels after every step."""
+
+    def __init__(self, plan, terrain, *, device: str = "cpu", seed: int = 0, workers: int = 0):
+        from kresl_warp.mpc.expert import MPCExpert
+        from kresl_warp.sim import World
+
+        n = plan.num_episodes
+        cfg = ResidualEnvConfig()
+        self.world = w = World(sim_config(n, device, seed), terrain=terrain)
+        self.expert = MPCExpert(w, workers=workers, seed=seed)
+        starts, targets = plan.arrays()
+        pos = np.column_stack([starts[:, :2], starts[:, 2] + w.cfg.init_height])
+        w.set_start(pos, starts[:, 3])
+        self.expert.reset(np.ones(n, np.int32))
+        d = w.device
+        self._plan = wp.array(targets, dtype=float, device=d)
+        self.target = self.expert.cg.target
+        self.target.assign(targets[:, 0])
+        self.ground_z = wp.array(starts[:, 2], dtype=float, device=d)
+        z = lambda dtype: wp.zeros(n, dtype=dtype, device=d)  # noqa: E731
+        self.contact_run, self.episode_step = z(wp.int32), z(wp.int32)
+        self.distance, self.reached, self.fall, self.timeout, self.done = (z(float), z(wp.int32), z(wp.int32),
+                                                                             z(wp.int32), z(wp.int32))
+        self.count = z(wp.int32)
+        self.terms = wp.zeros((n, NUM_TERMS), dtype=float, device=d)
+        self.reward = z(float)
+        self._reward_params = reward_params(cfg.reward)
+        self._fall = cfg.fall
+        self._d_min = float(cfg.command.d_min)
+        self.blown_up = w.blown_up
+
+    def step(self) -> None:
+        w, n, d, f = self.world, self.world.num_envs, self.world.device, self._fall
+        self.expert.step()
+        wp.launch(
+            ep.termination_kernel, dim=n,
+            inputs=[w.root_tf, w.body_contact, w.blown_up, self.ground_z, self.target, self._d_min,
+                    float(f.min_height), float(math.cos(math.radians(f.max_tilt_deg))), int(f.contact_steps),
+                    2**30],
+            outputs=[self.contact_run, self.episode_step, self.distance, self.reached, self.fall, self.timeout,
+                     self.done],
+            device=d,
+        )
+        wp.launch(reward_kernel, dim=n,
+                  inputs=[w.root_tf, w.root_vel, self.expert.cg.command, self.distance, self.fall, self.reached,
+                          self._reward_params],
+                  outputs=[self.terms, self.reward], device=d)
+        wp.launch(_count_kernel, dim=n, inputs=[self.reached], outputs=[self.count], device=d)
+        wp.launch(ep.plan_target_kernel, dim=n, inputs=[self.reached, self.count, self._plan],
+                  outputs=[self.target], device=d)
+
+    def close(self) -> None:
+        self.expert.close()
+
+
+@wp.kernel
+def _count_kernel(reached: wp.array(dtype=wp.int32), count: wp.array(dtype=wp.int32)):
+    i = wp.tid()
+    count[i] = count[i] + reached[i]
+
+
+def make_runner(controller: str, plan, terrain_name: str, terrain, *, kernel, policy, device: str, seed: int,
+                workers: int, episode_s: float):
+    """The runner of ``controller`` (one of :data:`CONTROLLERS`). ``kernel``/``policy``: loaded
+    prior module and actor (``policy`` only for ``kernel+agent``)."""
+    if controller == "mpc":
+        return MPCRunner(plan, terrain, device=device, seed=seed, workers=workers)
+    if controller == "kernel":
+        return ResidualRunner(plan, terrain_name, terrain, kernel, None, device=device, seed=seed, episode_s=episode_s)
+    if controller == "kernel+agent":
+        return ResidualRunner(plan, terrain_name, terrain, kernel, policy, device=device, seed=seed,
+                              episode_s=episode_s)
+    raise ValueError(f"unknown controller {controller!r}")

@@ -1,0 +1,100 @@
+"""Per-env bookkeeping of evaluation episodes, on the device (one kernel launch per control step).
+
+An evaluation episode of env ``i`` ends at the first of: a fall, a physics blow-up, all planned
+targets reached (success), or ``time_per_target`` seconds without reaching the next target
+(time-out). Until then the tracker sums the step reward and counts targets; afterwards the env
+may keep moving (or be reset by its controller), which no longer counts.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+RUNNING, SUCCESS, FALL, TIMEOUT, BLOWUP = 0, 1, 2, 3, 4
+END_NAMES = {RUNNING: "running", SUCCESS: "success", FALL: "fall", TIMEOUT: "timeout", BLOWUP: "blowup"}
+
+
+@wp.kernel
+def track_kernel(
+    fall: wp.array(dtype=wp.int32),
+    reached: wp.array(dtype=wp.int32),
+    blown_up: wp.array(dtype=wp.int32),
+    reward: wp.array(dtype=float),
+    num_targets: int,
+    limit_steps: int,
+    end: wp.array(dtype=wp.int32),
+    steps: wp.array(dtype=wp.int32),
+    since_target: wp.array(dtype=wp.int32),
+    targets: wp.array(dtype=wp.int32),
+    reward_sum: wp.array(dtype=float),
+):
+    """Advance every running episode by one control step. Launch with ``dim=num_envs``.
+
+    Args:
+        fall, reached, blown_up: this step's flags of the controller. Shape: (num_envs,), int32
+        reward: this step's SPEC reward. Shape: (num_envs,)
+        num_targets: targets of the plan (success when all are reached).
+        limit_steps: control steps allowed per target.
+        end: in/out end reason (``RUNNING`` while the episode counts). Shape: (num_envs,), int32
+        steps, since_target, targets: in/out counters. Shape: (num_envs,), int32
+        reward_sum: in/out summed reward. Shape: (num_envs,)
+    """
+    i = wp.tid()
+    if end[i] != 0:
+        return
+    if blown_up[i] != 0:
+        end[i] = 4
+        return
+    steps[i] = steps[i] + 1
+    reward_sum[i] = reward_sum[i] + reward[i]
+    since_target[i] = since_target[i] + 1
+    if reached[i] != 0:
+        targets[i] = targets[i] + 1
+        since_target[i] = 0
+    if fall[i] != 0:
+        end[i] = 2
+    elif targets[i] >= num_targets:
+        end[i] = 1
+    elif since_target[i] >= limit_steps:
+        end[i] = 3
+
+
+class EpisodeTracker:
+    """Device counters of ``num_envs`` evaluation episodes (see the module docstring)."""
+
+    def __init__(self, num_envs: int, device, num_targets: int, limit_steps: int):
+        z = lambda dtype: wp.zeros(num_envs, dtype=dtype, device=device)  # noqa: E731
+        self.num_envs, self.device = int(num_envs), device
+        self.num_targets, self.limit_steps = int(num_targets), int(limit_steps)
+        self.end = z(wp.int32)
+        self.steps = z(wp.int32)
+        self.since_target = z(wp.int32)
+        self.targets = z(wp.int32)
+        self.reward_sum = z(float)
+
+    def update(self, fall: wp.array, reached: wp.array, blown_up: wp.array, reward: wp.array) -> None:
+        """One control step of every env (device only, no host sync)."""
+        wp.launch(track_kernel, dim=self.num_envs,
+                  inputs=[fall, reached, blown_up, reward, self.num_targets, self.limit_steps],
+                  outputs=[self.end, self.steps, self.since_target, self.targets, self.reward_sum],
+                  device=self.device)
+
+    def all_done(self) -> bool:
+        """Whether every episode has ended (one host read)."""
+        return bool((self.end.numpy() != RUNNING).all())
+
+    def results(self) -> dict[str, np.ndarray]:
+        """Per-episode results (host copies): ``end`` reason, ``steps``, ``targets`` reached,
+        ``reward_per_step``, ``success`` and ``fell`` flags."""
+        end = self.end.numpy().copy()
+        steps = self.steps.numpy().copy()
+        rsum = self.reward_sum.numpy().astype(np.float64)
+        return {
+            "end": end,
+            "steps": steps,
+            "targets": self.targets.numpy().copy(),
+            "reward_per_step": rsum / np.maximum(steps, 1),
+            "success": end == SUCCESS,
+            "fell": end == FALL,
+        }

@@ -1,0 +1,181 @@
+"""`kresl eval`: the plan crosses each course, the tracker ends episodes as the protocol says,
+the push sweep pushes as asked, the MPC reaches a target on flat ground and a push it cannot
+absorb knocks it over, and bad input gets one line and exit 2."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import warp as wp
+from typer.testing import CliRunner
+
+from kresl_warp.cli.app import app
+from kresl_warp.evaluation.plan import crossing_targets, protocol_plan
+from kresl_warp.evaluation.protocol import PUSH_FORCES, push_plan, summarize
+from kresl_warp.evaluation.tracker import BLOWUP, FALL, RUNNING, SUCCESS, TIMEOUT, EpisodeTracker
+from kresl_warp.sim import TRUNK_HALF
+from kresl_warp.terrains.registry import make_terrain
+
+ROOT = Path(__file__).resolve().parents[1]
+runner = CliRunner()
+
+
+# ---------------------------------------------------------------------------------------------- plan
+@pytest.mark.parametrize("name", ["stairs", "seesaw", "sinusoidal"])
+def test_plan_crosses_the_obstacle_straight(name):
+    """Starts line up before the obstacle (x < its extent); every target is one straight crossing:
+    x changes sign, y stays; the robot starts facing its first target."""
+    t = make_terrain(name)
+    plan = protocol_plan(t, 4)
+    xmin, xmax, _, _ = t.bounds()
+    sx = plan.starts[:, 0]
+    assert np.all(sx < 0.5 * (xmin + xmax))
+    xs = np.concatenate([sx[:, None], plan.targets[..., 0]], axis=1)
+    assert np.all(np.sign(xs[:, 1:]) != np.sign(xs[:, :-1]))
+    np.testing.assert_allclose(plan.targets[..., 1], np.repeat(plan.starts[:, 1:2], 5, axis=1))
+    np.testing.assert_allclose(plan.starts[:, 3], 0.0, atol=1e-9)  # straight ahead is +x
+    np.testing.assert_allclose(plan.starts[:, 2], t.height_at(plan.starts[:, :2]), atol=1e-9)
+
+
+def test_plan_tabletop_crosses_the_plate_and_repeats_are_perturbed():
+    t = make_terrain("tabletop")
+    plan = protocol_plan(t, 16, seed=3)
+    # each crossing passes over the plate centre: start and target are point mirrors through it
+    np.testing.assert_allclose(plan.targets[:4, 0], -plan.starts[:4, :2], atol=1e-12)
+    base = plan.starts[:4]
+    for k in range(1, 4):
+        rep = plan.starts[4 * k: 4 * k + 4]
+        d = np.abs(rep[:, :2] - base[:, :2])
+        assert np.all(d <= 0.05 + 1e-12) and np.any(d > 0)
+    assert np.all(plan.start_index == np.arange(16) % 4)
+
+
+def test_crossing_targets_alternate():
+    tg = crossing_targets(np.array([[-2.0, 0.5]]), np.zeros(2), 5)[0]
+    np.testing.assert_allclose(tg, [[2, 0.5], [-2, 0.5], [2, 0.5], [-2, 0.5], [2, 0.5]])
+
+
+# ---------------------------------------------------------------------------------------------- tracker
+def test_tracker_end_reasons():
+    """Hand-built flag sequences for 5 envs: success after 2 targets, a fall, a time-out after 4
+    steps without a target, a blow-up, one still running; reward summed only while running."""
+    n, k_targets, limit = 5, 2, 4
+    tr = EpisodeTracker(n, "cpu", k_targets, limit)
+    seq = {  # step -> (fall, reached, blown_up) per env
+        0: ([0, 0, 0, 0, 0], [1, 0, 0, 0, 0], [0, 0, 0, 0, 0]),
+        1: ([0, 1, 0, 0, 0], [0, 0, 0, 0, 0], [0, 0, 0, 1, 0]),
+        2: ([0, 0, 0, 0, 0], [1, 0, 0, 0, 1], [0, 0, 0, 0, 0]),
+        3: ([0, 0, 0, 0, 0], [0, 0, 0, 0, 0], [0, 0, 0, 0, 0]),
+    }
+    rew = wp.array(np.ones(n, np.float32), dtype=float, device="cpu")
+    for step in range(4):
+        f, r, b = (wp.array(np.array(x, np.int32), dtype=wp.int32, device="cpu") for x in seq[step])
+        tr.update(f, r, b, rew)
+    res = tr.results()
+    assert list(res["end"]) == [SUCCESS, FALL, TIMEOUT, BLOWUP, RUNNING]
+    assert list(res["targets"]) == [2, 0, 0, 0, 1]
+    assert list(res["steps"]) == [3, 2, 4, 1, 4]
+    np.testing.assert_allclose(res["reward_per_step"], 1.0)
+    s = summarize(res)
+    assert s["success"][0] == pytest.approx(0.2) and s["fall"][0] == pytest.approx(0.2)
+    assert s["ends"] == {"running": 1, "success": 1, "fall": 1, "timeout": 1, "blowup": 1}
+
+
+# ---------------------------------------------------------------------------------------------- pushes
+def test_push_plan_forces_and_points():
+    plan, force, point = push_plan(PUSH_FORCES, 10, seed=0)
+    assert plan.num_episodes == 140 and plan.num_targets == 1
+    mag = np.linalg.norm(force, axis=1)
+    np.testing.assert_allclose(mag, np.repeat(PUSH_FORCES, 10), rtol=1e-12)
+    np.testing.assert_allclose(force[:, 2], 0.0)
+    # directions cover the circle; points lie on the trunk box surface
+    ang = np.arctan2(force[:, 1], force[:, 0])
+    assert np.histogram(ang, bins=4, range=(-np.pi, np.pi))[0].min() > 15
+    h = np.asarray(TRUNK_HALF)
+    on_face = np.isclose(np.abs(point), h, atol=1e-12)
+    assert np.all(on_face.any(axis=1)) and np.all(np.abs(point) <= h + 1e-12)
+
+
+def test_mpc_reaches_target_and_a_huge_push_topples_it():
+    """Physics: the MPC walks 3 m to its target on flat ground in under 20 s; pushed with 2500 N
+    for 0.3 s (a 750 N s impulse on a 12.5 kg robot, 60 m/s) it falls and does not arrive."""
+    from kresl_warp.evaluation.protocol import push_sweep
+
+    sweep = push_sweep(["mpc"], attempts=1, device="cpu", seed=0, kernel=None, policy=None, forces=(0, 2500))
+    assert sweep["controllers"]["mpc"]["success"] == [1.0, 0.0]
+    assert sweep["controllers"]["mpc"]["fall"] == [0.0, 1.0]
+
+
+def test_residual_env_follows_the_plan():
+    """Plan mode: the env starts at the planned pose and, once a target is reached, chases the
+    next planned one (a first target at the start is reached on the first step)."""
+    import torch
+
+    from kresl_warp.config import PushConfig, SimConfig
+    from kresl_warp.envs.config import ResidualEnvConfig
+    from kresl_warp.envs.prior import NominalPrior
+    from kresl_warp.envs.residual import ResidualEnv
+
+    starts = np.array([[1.0, -2.0, 0.0, 0.5], [-1.0, 3.0, 0.0, -1.0]], np.float32)
+    targets = np.array([[[1.0, -2.0], [4.0, -2.0]], [[5.0, 3.0], [-1.0, 0.0]]], np.float32)
+    cfg = ResidualEnvConfig(sim=SimConfig(num_envs=2, device="cpu"), push=PushConfig(enabled=False), terrain="flat")
+    env = ResidualEnv(cfg, NominalPrior(), plan=(starts, targets))
+    pos = env.world.numpy_state()["root_pos"]
+    np.testing.assert_allclose(pos[:, :2], starts[:, :2], atol=1e-5)
+    np.testing.assert_allclose(env.target.numpy(), targets[:, 0])
+    env.step(torch.zeros(2, 12))
+    assert list(env.reached.numpy()) == [1, 0]
+    np.testing.assert_allclose(env.target.numpy(), [targets[0, 1], targets[1, 0]])
+
+
+# ---------------------------------------------------------------------------------------------- CLI
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--terrain", "moon"], "unknown terrain"),
+        (["--terrain", "training_mix"], "unknown terrain"),
+        (["--controller", "pid"], "unknown controller"),
+        (["--episodes", "0"], "--episodes must be >= 1"),
+        (["--terrain", "stairs", "--set", "colour=red"], "colour"),
+        (["--terrain", "stairs", "--controller", "kernel+agent", "--agent", "missing.pt"], "not found"),
+        (["--terrain", "stairs", "--controller", "kernel", "--kernel", "missing.pt"], "not found"),
+        (["--terrain", "stairs", "--video", "x.gif"], ".mp4"),
+    ],
+)
+def test_eval_bad_input(args, needle, tmp_path, monkeypatch):
+    monkeypatch.chdir(ROOT)
+    out = tmp_path / "e"
+    r = runner.invoke(app, ["eval", *args, "--out", str(out)])
+    assert r.exit_code == 2, r.output
+    lines = [ln for ln in r.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and needle in lines[0], r.output
+    assert not out.exists()
+
+
+def test_eval_corrupt_agent_is_refused(tmp_path, monkeypatch):
+    monkeypatch.chdir(ROOT)
+    bad = tmp_path / "agent.pt"
+    bad.write_bytes(b"not a checkpoint")
+    r = runner.invoke(app, ["eval", "--terrain", "flat", "--controller", "kernel+agent", "--agent", str(bad),
+                            "--out", str(tmp_path / "e")])
+    assert r.exit_code == 2 and "not a readable checkpoint" in r.output
+
+
+def test_eval_writes_tables_and_pictures(tmp_path, monkeypatch):
+    """A short kernel-only run on the seesaw: JSON with the plan and per-episode results, a
+    markdown table, a trajectory PNG; earlier files are replaced only when the run completes."""
+    monkeypatch.chdir(ROOT)
+    out = tmp_path / "e"
+    r = runner.invoke(app, ["eval", "--terrain", "seesaw", "--controller", "kernel", "--episodes", "2",
+                            "--time-per-target", "1", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    data = json.loads((out / "eval.json").read_text())
+    res = data["terrains"][0]
+    assert res["terrain"] == "seesaw" and len(res["plan"]["starts"]) == 2
+    s = res["controllers"]["kernel"]["summary"]
+    assert s["episodes"] == 2 and sum(s["ends"].values()) == 2 and s["ends"]["running"] == 0
+    assert "| seesaw | kernel |" in (out / "eval.md").read_text()
+    assert (out / "trajectories_seesaw.png").stat().st_size > 10_000
