@@ -135,9 +135,11 @@ def eval_cmd(
         recorders = None
         if video is not None:
             try:
-                from kresl_warp.evaluation.video import VideoRecorder
-            except Exception as exc:  # missing optional dependency
-                fail(f"--video needs the video extra ({exc}); pip install -e '.[video]'")
+                from kresl_warp.evaluation.video import VideoRecorder, check_video_support
+
+                check_video_support()
+            except Exception as exc:  # no mp4 writer or no offscreen GL
+                fail(f"--video cannot render here: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}")
             recorders = {c: (lambda world: VideoRecorder(world, env=0)) for c in ctrls}
         with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
                       TimeElapsedColumn(), console=console, transient=False) as bar:

@@ -19,7 +19,7 @@ import numpy as np
 
 from kresl_warp.evaluation.plan import EvalPlan, protocol_plan
 from kresl_warp.evaluation.runners import make_runner
-from kresl_warp.evaluation.tracker import END_NAMES, EpisodeTracker
+from kresl_warp.evaluation.tracker import END_NAMES, RUNNING, EpisodeTracker
 
 EVAL_TERRAINS = ("tabletop", "seesaw", "sinusoidal", "stairs", "flat")
 """Terrains of ``kresl eval --terrain all`` (the paper's four courses, then flat ground)."""
@@ -74,14 +74,19 @@ def run_episodes(runner, plan: EvalPlan, time_per_target: float, *, label: str =
     limit = max(int(round(time_per_target / dt)), 1)
     tracker = EpisodeTracker(w.num_envs, w.device, plan.num_targets, limit)
     max_steps = limit * plan.num_targets + 1
+    video_until = max_steps
     traj = []
     for k in range(max_steps):
         if pushes is not None and k == pushes["step"]:
             w.push(pushes["force"], pushes["point"], pushes["duration"])
         runner.step()
         tracker.update(runner.fall, runner.reached, runner.blown_up, runner.reward)
-        if recorder is not None:
-            recorder.capture(k, plan.targets[recorder.env], label)
+        if recorder is not None and k % recorder.stride == 0 and k <= video_until:
+            e = recorder.env
+            if tracker.end.numpy()[e] != RUNNING and video_until == max_steps:
+                video_until = k + int(round(1.0 / dt))  # one more second after the episode ends
+            active = min(int(tracker.targets.numpy()[e]), plan.num_targets - 1)
+            recorder.capture(k, plan.targets[e], label, active=active)
         if k % TRAJ_EVERY == 0:
             traj.append(w.numpy_state()["root_pos"][:, :2].copy())
             if progress:

@@ -160,8 +160,10 @@ def _gl_context_class():
     backend = os.environ.get("MUJOCO_GL", "").strip().lower()
     if backend not in ("egl", "osmesa"):
         cls = getattr(mujoco, "GLContext", None)
-        if cls is None:
-            raise RuntimeError(f"MuJoCo has no GL context for MUJOCO_GL={backend!r}; set MUJOCO_GL=egl or osmesa")
+        headless = platform.system() == "Linux" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+        if cls is None or headless:  # GLFW without a display crashes in MjrContext
+            raise RuntimeError(f"no offscreen GL for MUJOCO_GL={backend or 'unset'!r} on this machine; set "
+                               "MUJOCO_GL=egl (GPU) or MUJOCO_GL=osmesa (CPU, apt-get install libosmesa6)")
         return cls
     try:
         return _import_in_thread(f"mujoco.{backend}").GLContext
@@ -261,6 +263,9 @@ class FrameRenderer:
         top, the frame's label and time at the bottom.
 
         Args:
+            frame: what to show (its ``qpos`` must fit this model).
+            caption: text on the top bar (the segment's name).
+            caption_rgb: colour of the top bar, components in [0, 1]. Shape: (3,).
             lookat: camera target, world [m] (default: the trunk). Shape: (3,).
         Returns:
             the image, RGB. Shape: (height, width, 3), uint8.
@@ -422,11 +427,23 @@ def mp4_writer_name() -> str:
 _WRITERS = {"imageio": _ImageioWriter, "opencv": _OpenCVWriter}
 
 
+_PROBE_XML = '<mujoco><worldbody><body name="trunk"><freejoint/><geom size="0.1"/></body></worldbody></mujoco>'
+"""A one-body model for :func:`check_video_support`."""
+
+
 def check_video_support() -> None:
-    """Raise RuntimeError (one readable line) unless an mp4 writer and offscreen GL both work;
-    call before a long evaluation so that ``--video`` fails early."""
+    """Raise RuntimeError (one readable line) unless an mp4 writer exists and a small scene renders
+    offscreen; call before a long evaluation so that ``--video`` fails early."""
     mp4_writer_name()
-    _open_gl(16, 16).free()
+    model = mujoco.MjModel.from_xml_string(_PROBE_XML)
+    frame = Frame(step=0, time=0.0, qpos=model.qpos0.copy(), targets=np.zeros((1, 3)), active=None, label="")
+    try:
+        with FrameRenderer(model, 16, 16, max_targets=1) as r:
+            r.render(frame, "probe")
+    except RuntimeError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - GL driver errors surface as many types
+        raise RuntimeError(f"offscreen rendering failed (MUJOCO_GL={os.environ.get('MUJOCO_GL', '')}): {exc}") from exc
 
 
 # -------------------------------------------------------------------------------- the video
