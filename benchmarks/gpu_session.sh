@@ -7,7 +7,8 @@
 # files or one tarball in $OUT):
 #   bench terrain mpc   flat bench at 4096/16384 envs, every terrain at 4096, MPC collect bench 1/2/15 workers
 #   bgcollect           starts (setsid, in the background) the 500-target trot and ext collections, 7 workers each
-#   train               training throughput at 16384 envs, then `kresl train --preset fast` at 4096 envs
+#   trainbench          training throughput (sim + PPO) at 16384 and 4096 envs, nothing else running
+#   train               `kresl train --preset fast` at 4096 envs for TRAIN_MINUTES (default 4)
 #   fits                waits for the collections, starts (background) fit-kernel base/ind/ext on the new data
 #   eval                the full protocol: every terrain x controller plus the push sweep, with the new agent
 #   gather              waits for the fits and tars kernels + metrics
@@ -39,7 +40,7 @@ for stage in "$@"; do
       done ;;
     mpc)
       log mpc
-      timeout 300 python3 benchmarks/bench_collect.py --device cuda:0 --envs 128 --workers 1 2 15 --steps 100 \
+      timeout 300 python3 benchmarks/bench_collect.py --device cuda:0 --envs 128 --workers 1 2 15 --steps 60 \
         --out "$OUT/bench_collect.json" 2>&1 | tail -5 | tee "$OUT/bench_collect.txt" ;;
     collect)
       log collect
@@ -55,12 +56,15 @@ for stage in "$@"; do
           > /dev/null 2>&1 < /dev/null &
       done
       sleep 5; nvidia-smi --query-gpu=memory.used --format=csv ;;
+    trainbench)
+      for n in 16384 4096; do
+        log train-throughput $n
+        timeout 150 kresl train --kernel kresl_warp/pretrained/kernel_base.pt --envs $n --steps 3M --device cuda:0 \
+          --seed 0 --out /tmp/tp$n 2>&1 | grep -E "^it|preset|done" | tail -3 | tee "$OUT/train_tp$n.txt"
+      done ;;
     train)
-      log train-throughput
-      timeout 150 kresl train --kernel kresl_warp/pretrained/kernel_base.pt --envs 16384 --steps 4M --device cuda:0 \
-        --seed 0 --out /tmp/tp16k 2>&1 | grep -E "^it|preset|done" | tail -4 | tee "$OUT/train16k.txt"
       log train
-      timeout 420 kresl train --kernel kresl_warp/pretrained/kernel_base.pt --envs 4096 --steps 40M --minutes 4.5 \
+      timeout 420 kresl train --kernel kresl_warp/pretrained/kernel_base.pt --envs 4096 --steps 40M --minutes ${TRAIN_MINUTES:-4} \
         --device cuda:0 --seed 0 --out /tmp/train4k 2>&1 | grep -E "^it|preset|done" | awk 'NR%10==1' | tail -40 \
         | tee "$OUT/train4k.txt"
       python3 -c "from kresl_warp.train import save_policy; save_policy('/tmp/train4k', '/tmp/train4k/agent.pt')"
