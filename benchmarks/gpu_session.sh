@@ -59,12 +59,12 @@ for stage in "$@"; do
     trainbench)
       for n in 16384 4096; do
         log train-throughput $n
-        timeout 150 kresl train --kernel kresl_warp/pretrained/kernel_base.pt --envs $n --steps 3M --device cuda:0 \
+        timeout 150 kresl train --kernel kresl_warp/pretrained/kernel_base.pt --envs $n --steps 2M --device cuda:0 \
           --seed 0 --out /tmp/tp$n 2>&1 | grep -E "^it|preset|done" | tail -3 | tee "$OUT/train_tp$n.txt"
       done ;;
     train)
       log train
-      timeout 420 kresl train --kernel kresl_warp/pretrained/kernel_base.pt --envs 4096 --steps 40M --minutes ${TRAIN_MINUTES:-4} \
+      timeout 420 kresl train --kernel kresl_warp/pretrained/kernel_base.pt --envs 4096 --steps 40M --minutes ${TRAIN_MINUTES:-3} \
         --device cuda:0 --seed 0 --out /tmp/train4k 2>&1 | grep -E "^it|preset|done" | awk 'NR%10==1' | tail -40 \
         | tee "$OUT/train4k.txt"
       python3 -c "from kresl_warp.train import save_policy; save_policy('/tmp/train4k', '/tmp/train4k/agent.pt')"
@@ -72,20 +72,17 @@ for stage in "$@"; do
         policy.onnx
       tail -n 3 /tmp/collect_none.log /tmp/collect_ext.log 2>/dev/null ;;
     fits)
+      # in the background: wait for each collection, then fit on it (base and ind on trot, ext on ext)
       log fits
-      for v in none ext; do
-        while ! grep -q wall_s /tmp/collect_$v.log 2>/dev/null; do sleep 5; done
-        tail -4 /tmp/collect_$v.log | tee -a "$OUT/collect_bg.txt"
-        cp /tmp/data_$v/dataset.json "$OUT/dataset_$v.json" 2>/dev/null
-      done
       for variant in base ind ext; do
-        data=/tmp/data_none; [ $variant = ext ] && data=/tmp/data_ext
+        v=none; [ $variant = ext ] && v=ext
         setsid nohup bash -c "export PYTHONPATH=/tmp/site WARP_CACHE_PATH=/tmp/warpcache; \
-          python3 -m kresl_warp.cli.app fit-kernel --variant $variant --data $data --out /tmp/fit_$variant \
+          while ! grep -q wall_s /tmp/collect_$v.log 2>/dev/null; do sleep 5; done; \
+          python3 -m kresl_warp.cli.app fit-kernel --variant $variant --data /tmp/data_$v --out /tmp/fit_$variant \
           --epochs ${FIT_EPOCHS:-30} --device ${DEV:-cuda:0} > /tmp/fit_$variant.log 2>&1; echo finished >> /tmp/fit_$variant.log" \
           > /dev/null 2>&1 < /dev/null &
       done
-      sleep 20; tail -n 2 /tmp/fit_*.log ;;
+      tail -n 3 /tmp/collect_none.log /tmp/collect_ext.log 2>/dev/null ;;
     eval)
       log eval
       agent=/tmp/train4k/agent.pt; [ -f $agent ] || agent=kresl_warp/pretrained/agent.pt
@@ -94,9 +91,13 @@ for stage in "$@"; do
       tar czf "$OUT/eval.tgz" -C /tmp eval ;;
     gather)
       log gather
+      for v in none ext; do
+        tail -n 4 /tmp/collect_$v.log | tee -a "$OUT/collect_bg.txt"
+        cp /tmp/data_$v/dataset.json "$OUT/dataset_$v.json" 2>/dev/null
+      done
       for variant in base ind ext; do
         while ! grep -q finished /tmp/fit_$variant.log 2>/dev/null; do sleep 5; done
-        tail -3 /tmp/fit_$variant.log
+        tail -n 3 /tmp/fit_$variant.log
       done
       tar czf "$OUT/fits.tgz" --exclude=tb -C /tmp fit_base fit_ind fit_ext ;;
   esac

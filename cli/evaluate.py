@@ -215,7 +215,10 @@ def _run_parallel(units: list[str], out: Path, jobs: int, workers: int, args: di
     import subprocess
 
     parts = out / ".parts"
-    per = max(workers // jobs, 1) if workers > 0 else 0
+    # QP workers in proportion to each unit's envs (the push sweep has attempts x 14 of them)
+    size = {u: (args["attempts"] * 14 if u == "pushes" else args["episodes"]) for u in units}
+    running = sorted(size.values(), reverse=True)[:jobs]
+    share = {u: (max(int(workers * size[u] / sum(running)), 1) if workers > 0 else 0) for u in units}
     procs: list[tuple[str, subprocess.Popen, Path]] = []
     pending = list(units)
     done: dict[str, dict] = {}
@@ -228,7 +231,8 @@ def _run_parallel(units: list[str], out: Path, jobs: int, workers: int, args: di
             cmd = [sys.executable, "-m", "kresl_warp.cli.app", "eval", "--controller", args["controller"],
                    "--episodes", str(args["episodes"]), "--attempts", str(args["attempts"]),
                    "--time-per-target", str(args["time_per_target"]), "--kernel", str(args["kernel"]),
-                   "--device", args["device"], "--seed", str(args["seed"]), "--workers", str(per), "--out", str(d)]
+                   "--device", args["device"], "--seed", str(args["seed"]), "--workers", str(share[unit]),
+                   "--out", str(d)]
             cmd += ["--pushes"] if unit == "pushes" else ["--terrain", unit]
             if args["agent"] is not None:
                 cmd += ["--agent", str(args["agent"])]
