@@ -21,7 +21,9 @@ Presets (``--preset``):
   std 1 in action units). No observation normalisation (none is mentioned).
 * ``fast`` — our GPU default: 4096 envs x 24 steps per rollout (98k), 4 minibatches, 5 epochs,
   adaptive LR (KL target 0.01) from 1e-3, the paper's entropy weight and layer sizes, ELU,
-  empirical observation normalisation, initial std 0.5, random initial episode lengths.
+  empirical observation normalisation, initial std 0.2 and the actor's last layer scaled by 0.01
+  (the first policy is the kernel itself plus 1 cm of exploration noise), random initial episode
+  lengths.
 
 A run directory holds ``train.json`` (the whole configuration, readable with
 :func:`load_train_config`), ``command.txt`` (every command line that ran it), ``checkpoint.pt``
@@ -104,8 +106,12 @@ class PPOConfig:
     critic_hidden: tuple[int, ...] = (128, 128, 64)
     """Critic MLP hidden layers (paper: shared 128x2 + critic head 64)."""
     activation: str = "elu"
-    init_std: float = 0.5
+    init_std: float = 0.2
     """Initial action standard deviation, in action units (1 = 5 cm of residual)."""
+    output_gain: float = 0.01
+    """Scale of the actor's last layer at initialisation (bias zeroed): 0.01 starts the residual
+    near zero, so the first rollouts are the kernel's own walk (which reaches its targets on the
+    training terrains) rather than a random ±2.5 cm perturbation of it; 1 keeps rsl-rl's init."""
     obs_normalization: bool = True
 
 
@@ -181,6 +187,7 @@ def preset_config(
             max_grad_norm=0.5,
             activation="tanh",
             init_std=1.0,
+            output_gain=1.0,
             obs_normalization=False,
         )
         return TrainConfig(preset=preset, total_steps=total_steps, seed=seed, random_episode_start=False,
@@ -623,6 +630,12 @@ class Trainer:
             self.runner = OnPolicyRunner(self.env, copy.deepcopy(rsl_rl_config(self.cfg)), log_dir=None,
                                          device=self.env.device)
         self.alg = self.runner.alg
+        gain = float(self.cfg.ppo.output_gain)
+        if gain != 1.0 and not self.resume:
+            last = [m for m in self.alg.actor.modules() if isinstance(m, torch.nn.Linear)][-1]
+            with torch.no_grad():
+                last.weight.mul_(gain)
+                last.bias.zero_()
 
     def _set_learning_rate(self) -> None:
         p = self.cfg.ppo
