@@ -65,7 +65,7 @@ for stage in "$@"; do
     train)
       log train
       timeout 420 kresl train --kernel kresl_warp/pretrained/kernel_base.pt --envs 4096 --steps 40M --minutes ${TRAIN_MINUTES:-3} \
-        --device cuda:0 --seed 0 --out /tmp/train4k 2>&1 | grep -E "^it|preset|done" | awk 'NR%10==1' | tail -40 \
+        --device cuda:0 --seed 0 --push-stride ${PUSH_STRIDE:-5} --out /tmp/train4k 2>&1 | grep -E "^it|preset|done" | awk 'NR%10==1' | tail -40 \
         | tee "$OUT/train4k.txt"
       python3 -c "from kresl_warp.train import save_policy; save_policy('/tmp/train4k', '/tmp/train4k/agent.pt')"
       tar czf "$OUT/train4k.tgz" -C /tmp/train4k agent.pt metrics.csv learning_curve.png train.json command.txt \
@@ -86,7 +86,7 @@ for stage in "$@"; do
     eval)
       log eval
       agent=/tmp/train4k/agent.pt; [ -f $agent ] || agent=kresl_warp/pretrained/agent.pt
-      ( time timeout 560 kresl eval --terrain all --pushes --device cuda:0 --agent $agent --workers ${EVAL_WORKERS:-14} --jobs 6 \
+      ( time timeout 560 kresl eval --terrain all --pushes --device cuda:0 --agent $agent --workers ${EVAL_WORKERS:-14} --jobs 6 --push-stride ${PUSH_STRIDE:-5} \
         --out /tmp/eval ) 2>&1 | grep -v "^Module" | tail -40 | tee "$OUT/eval.txt"
       tar czf "$OUT/eval.tgz" -C /tmp eval ;;
     gather)

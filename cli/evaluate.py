@@ -50,6 +50,8 @@ def eval_cmd(
     out: Path = typer.Option(Path("runs/eval"), "--out", help="Output folder"),
     sets: list[str] = typer.Option(None, "--set", help="Terrain parameter override key=value (repeatable)"),
     video: Path = typer.Option(None, "--video", help="Render one episode per controller to this .mp4"),
+    push_stride: int = typer.Option(1, "--push-stride", help="Sweep pushes act in every Nth physics substep: "
+                                    "1 = continuously for 0.3 s (SPEC), 5 = once per control step (PyBullet)"),
     jobs: int = typer.Option(1, "--jobs", help="Run terrains and the push sweep in this many parallel "
                              "processes (each gets a share of --workers); 1: all in this process"),
 ) -> None:
@@ -67,6 +69,8 @@ def eval_cmd(
             raise BadInput(f"--attempts must be >= 1, got {attempts}")
         if time_per_target <= 0:
             raise BadInput(f"--time-per-target must be > 0, got {time_per_target}")
+        if push_stride < 1:
+            raise BadInput(f"--push-stride must be >= 1, got {push_stride}")
         if jobs < 1:
             raise BadInput(f"--jobs must be >= 1, got {jobs}")
         if workers is not None and workers < 0:
@@ -128,7 +132,7 @@ def eval_cmd(
     results, sweep = [], None
     units = list(terrains) + (["pushes"] if pushes else [])
     if jobs > 1 and len(units) > 1:
-        args = dict(controller=controller, episodes=episodes, attempts=attempts, time_per_target=time_per_target,
+        args = dict(push_stride=push_stride, controller=controller, episodes=episodes, attempts=attempts, time_per_target=time_per_target,
                     kernel=kernel, agent=agent if policy is not None else None, device=dev, seed=seed, sets=sets)
         results, sweep = _run_parallel(units, out, min(jobs, len(units)), nworkers, args, console)
     else:
@@ -162,7 +166,8 @@ def eval_cmd(
                 tmp.replace(png)
             if pushes:
                 sweep = pr.push_sweep(ctrls, attempts=attempts, device=dev, seed=seed, kernel=prior, policy=policy,
-                                      time_per_target=time_per_target, workers=nworkers, progress=progress)
+                                      time_per_target=time_per_target, workers=nworkers, progress=progress,
+                                      substep_stride=push_stride)
                 tmp = out / ".push_sweep.tmp.png"
                 pr.plot_push_sweep(sweep, tmp)
                 tmp.replace(out / "push_sweep.png")
@@ -233,7 +238,7 @@ def _run_parallel(units: list[str], out: Path, jobs: int, workers: int, args: di
                    "--time-per-target", str(args["time_per_target"]), "--kernel", str(args["kernel"]),
                    "--device", args["device"], "--seed", str(args["seed"]), "--workers", str(share[unit]),
                    "--out", str(d)]
-            cmd += ["--pushes"] if unit == "pushes" else ["--terrain", unit]
+            cmd += ["--pushes", "--push-stride", str(args["push_stride"])] if unit == "pushes" else ["--terrain", unit]
             if args["agent"] is not None:
                 cmd += ["--agent", str(args["agent"])]
             for item in (args["sets"] or []) if unit != "pushes" else []:

@@ -30,6 +30,9 @@ def train(
     preset: str = typer.Option(None, "--preset", help="paper (the SPEC's PPO numbers) or fast (GPU-scaled); "
                                "default fast"),
     terrain: str = typer.Option(None, "--terrain", help="Training terrain (default training_mix)"),
+    push_stride: int = typer.Option(None, "--push-stride", help="Training pushes act in every Nth physics "
+                                    "substep: 1 = continuously for 0.3 s (the SPEC as written), 5 = once per "
+                                    "control step (PyBullet's applyExternalForce semantics); default 1"),
     minutes: float = typer.Option(None, "--minutes", help="Also stop after this many minutes of training "
                                   "(checkpoint and export as at the end)"),
 ) -> None:
@@ -38,6 +41,8 @@ def train(
     from kresl_warp import train as tr
 
     try:
+        if push_stride is not None and push_stride < 1:
+            raise BadInput(f"--push-stride must be >= 1, got {push_stride}")
         if minutes is not None and minutes <= 0:
             raise BadInput(f"--minutes must be > 0, got {minutes}")
         if envs is not None and envs <= 0:
@@ -80,13 +85,16 @@ def train(
         cfg.kernel = str(Path(kernel).resolve())
         if minutes is not None:
             cfg.max_minutes = float(minutes)
+        if push_stride is not None and not resume:
+            cfg.env.push.substep_stride = int(push_stride)
     except BadInput as exc:
         fail(str(exc))
 
     words = ["kresl", "train", "--kernel", cfg.kernel, "--steps", str(cfg.total_steps), "--envs", str(cfg.num_envs),
              "--device", dev, "--seed", str(cfg.seed), "--out", str(out), "--preset", cfg.preset,
              "--terrain", cfg.env.terrain] + (["--resume"] if resume else []) + (
-                 ["--minutes", str(minutes)] if minutes is not None else [])
+                 ["--minutes", str(minutes)] if minutes is not None else []) + (
+                 ["--push-stride", str(push_stride)] if push_stride is not None else [])
     typer.echo(tr.config_summary(cfg), err=True)
     trainer = tr.Trainer(cfg, out, prior, resume=resume, command=shlex.join(words),
                          log=lambda line: typer.echo(line, err=True))

@@ -18,6 +18,7 @@ def apply_push_kernel(
     body_q: wp.array[wp.transform],
     body_com: wp.array[wp.vec3],
     dt: float,
+    active: int,
     body_f: wp.array[wp.spatial_vector],
 ):
     """Per substep, dim num_envs: write the push wrench (or zero) on each env's trunk.
@@ -29,6 +30,8 @@ def apply_push_kernel(
             duration T acts for round(T / dt) substeps.
         trunk_body: Newton body index of each env's trunk, shape (num_envs,).
         body_q, body_com: Newton body poses and local COM offsets.
+        active: 1 if the force acts in this substep, 0 if only the clock runs (see
+            ``PushConfig.substep_stride``).
         body_f: Newton body wrenches (world frame, about the COM).
     """
     e = wp.tid()
@@ -38,8 +41,9 @@ def apply_push_kernel(
     if push_remaining[e] > 0.5 * dt:
         X = body_q[b]
         r = wp.transform_vector(X, push_point[e] - body_com[b])
-        f = push_force[e]
-        tau = wp.cross(r, f)
+        if active != 0:
+            f = push_force[e]
+            tau = wp.cross(r, f)
         push_remaining[e] = push_remaining[e] - dt
     body_f[b] = wp.spatial_vector(f, tau)
 

@@ -117,6 +117,12 @@ class PushConfig:
     duration: float = 0.3
     """Push duration [s]."""
     enabled: bool = False
+    substep_stride: int = 1
+    """The force acts in every ``substep_stride``-th physics substep of its duration: 1 (the
+    SPEC as written) pushes continuously, an impulse of force x duration (350 N for 0.3 s moves a
+    12.5 kg A1 by 8.4 m/s); 5 acts once per 200 Hz control step, as PyBullet's
+    ``applyExternalForce`` (cleared after every simulation step) does when a controller calls it
+    each control step — one fifth of that impulse."""
 
 
 @dataclass

@@ -355,7 +355,7 @@ class World:
         """Leg joint velocities qd, (num_envs, 12) view of ``joint_qd``."""
 
     # ------------------------------------------------------------------ stepping
-    def _substep(self, s_in, s_out) -> None:
+    def _substep(self, s_in, s_out, k: int = 0) -> None:
         n = self.num_envs
         pd = self.pd
         wp.launch(
@@ -373,7 +373,7 @@ class World:
             apply_push_kernel,
             dim=n,
             inputs=[self.push_force, self.push_point, self.push_remaining, self.trunk_body,
-                    s_in.body_q, self.model.body_com, self.dt],
+                    s_in.body_q, self.model.body_com, self.dt, int(k % max(int(self.push_cfg.substep_stride), 1) == 0)],
             outputs=[s_in.body_f],
             device=self.device,
         )
@@ -382,8 +382,8 @@ class World:
     def _physics(self) -> None:
         """``substeps`` x (PD + push + physics); leaves the result in ``state_0``."""
         s0, s1 = self.state_0, self.state_1
-        for _ in range(self.substeps):
-            self._substep(s0, s1)
+        for k in range(self.substeps):
+            self._substep(s0, s1, k)
             s0, s1 = s1, s0
         if s0 is not self.state_0:
             self.state_0.assign(s0)

@@ -162,13 +162,13 @@ def test_push_lasts_its_duration(device):
     body_f = wp.zeros(1, dtype=wp.spatial_vector, device=d)
     active = []
     for _ in range(400):
-        wp.launch(apply_push_kernel, dim=1, inputs=[force, point, remaining, trunk, body_q, com, dt],
+        wp.launch(apply_push_kernel, dim=1, inputs=[force, point, remaining, trunk, body_q, com, dt, 1],
                   outputs=[body_f], device=d)
         active.append(np.abs(body_f.numpy()[0]).sum() > 0)
     assert sum(active) == 300 and all(active[:300])
     # the wrench is the force at the point: torque about the COM = (point - com) x force
     remaining.assign(np.array([SPEC_DURATION], np.float32))
-    wp.launch(apply_push_kernel, dim=1, inputs=[force, point, remaining, trunk, body_q, com, dt],
+    wp.launch(apply_push_kernel, dim=1, inputs=[force, point, remaining, trunk, body_q, com, dt, 1],
               outputs=[body_f], device=d)
     w = body_f.numpy()[0]
     np.testing.assert_allclose(w[:3], [120.0, -50.0, 0.0], rtol=1e-6)
@@ -279,3 +279,22 @@ def test_push_off_com_changes_angular_momentum_by_r_cross_f(device):
     assert np.all(rel0 < 0.05), (rel0, dl, textbook)
     np.testing.assert_allclose(p1 - p0, force * duration, rtol=0.05, atol=0.05 * 20.0 * duration)
     assert world.blowup_count.numpy().sum() == 0
+
+
+def test_push_substep_stride_scales_the_impulse(device):
+    """``substep_stride=5`` (the force in one physics substep per control step, PyBullet's
+    ``applyExternalForce`` called each control step): the linear momentum changes by F T / 5."""
+    wp.config.quiet = True
+    n = 2
+    world = World(SimConfig(num_envs=n, device=device, gravity=0.0, init_height=1.0),
+                  push=PushConfig(substep_stride=5))
+    for _ in range(4):
+        world.step()
+    _, p0, _ = _com_and_angular_momentum(world)
+    force = np.array([[30.0, 0.0, 0.0], [0.0, -20.0, 0.0]])
+    duration = 0.05
+    world.push(force, None, duration=duration)
+    for _ in range(int(round(duration / world.cfg.control_dt)) + 4):
+        world.step()
+    _, p1, _ = _com_and_angular_momentum(world)
+    np.testing.assert_allclose(p1 - p0, force * duration / 5, rtol=0.03, atol=0.03 * 30.0 * duration / 5)

@@ -155,14 +155,14 @@ def push_plan(forces, attempts: int, seed: int, distance: float = 3.0) -> tuple[
 
 def push_sweep(controllers: list[str], *, attempts: int, device: str, seed: int, kernel, policy,
                forces=PUSH_FORCES, push_time: float = 2.0, duration: float = 0.3, time_per_target: float = 20.0,
-               workers: int = 0, progress: Progress | None = None) -> dict:
+               workers: int = 0, progress: Progress | None = None, substep_stride: int = 1) -> dict:
     """Push-recovery success per force and controller (see the module docstring)."""
     plan, force, point = push_plan(forces, attempts, seed)
     out: dict = {"forces": list(map(int, forces)), "attempts": attempts, "push_time": push_time,
-                 "duration": duration, "controllers": {}}
+                 "duration": duration, "substep_stride": substep_stride, "controllers": {}}
     for name in controllers:
         runner = make_runner(name, plan, "flat", None, kernel=kernel, policy=policy, device=device, seed=seed,
-                             workers=workers, episode_s=time_per_target + 10.0)
+                             workers=workers, episode_s=time_per_target + 10.0, substep_stride=substep_stride)
         step = int(round(push_time / runner.world.cfg.control_dt))
         try:
             res, _ = run_episodes(runner, plan, time_per_target, label=f"push {name}", progress=progress,

@@ -37,11 +37,12 @@ class ResidualRunner:
     :class:`~kresl_warp.envs.ResidualEnv` in plan mode (pushes off unless the sweep asks)."""
 
     def __init__(self, plan, terrain_name: str, terrain, prior: torch.nn.Module, policy=None, *,
-                 device: str = "cpu", seed: int = 0, episode_s: float = 120.0):
+                 device: str = "cpu", seed: int = 0, episode_s: float = 120.0, substep_stride: int = 1):
         from kresl_warp.envs.residual import ResidualEnv
 
         n = plan.num_episodes
-        cfg = ResidualEnvConfig(sim=sim_config(n, device, seed), push=PushConfig(enabled=False),
+        cfg = ResidualEnvConfig(sim=sim_config(n, device, seed),
+                                push=PushConfig(enabled=False, substep_stride=substep_stride),
                                 terrain=terrain_name, episode_s=episode_s, seed=seed)
         self.env = ResidualEnv(cfg, prior, terrain=terrain, plan=plan.arrays())
         self.world = self.env.world
@@ -68,13 +69,15 @@ class MPCRunner:
     """The MPC expert on the same plan, with the residual environment's fall test and reward
     computed by the same kernels after every step."""
 
-    def __init__(self, plan, terrain, *, device: str = "cpu", seed: int = 0, workers: int = 0):
+    def __init__(self, plan, terrain, *, device: str = "cpu", seed: int = 0, workers: int = 0,
+                 substep_stride: int = 1):
         from kresl_warp.mpc.expert import MPCExpert
         from kresl_warp.sim import World
 
         n = plan.num_episodes
         cfg = ResidualEnvConfig()
-        self.world = w = World(sim_config(n, device, seed), terrain=terrain)
+        self.world = w = World(sim_config(n, device, seed), push=PushConfig(substep_stride=substep_stride),
+                               terrain=terrain)
         self.expert = MPCExpert(w, workers=workers, seed=seed)
         starts, targets = plan.arrays()
         pos = np.column_stack([starts[:, :2], starts[:, 2] + w.cfg.init_height])
@@ -128,14 +131,12 @@ def _count_kernel(reached: wp.array(dtype=wp.int32), count: wp.array(dtype=wp.in
 
 
 def make_runner(controller: str, plan, terrain_name: str, terrain, *, kernel, policy, device: str, seed: int,
-                workers: int, episode_s: float):
+                workers: int, episode_s: float, substep_stride: int = 1):
     """The runner of ``controller`` (one of :data:`CONTROLLERS`). ``kernel``/``policy``: loaded
     prior module and actor (``policy`` only for ``kernel+agent``)."""
     if controller == "mpc":
-        return MPCRunner(plan, terrain, device=device, seed=seed, workers=workers)
-    if controller == "kernel":
-        return ResidualRunner(plan, terrain_name, terrain, kernel, None, device=device, seed=seed, episode_s=episode_s)
-    if controller == "kernel+agent":
-        return ResidualRunner(plan, terrain_name, terrain, kernel, policy, device=device, seed=seed,
-                              episode_s=episode_s)
+        return MPCRunner(plan, terrain, device=device, seed=seed, workers=workers, substep_stride=substep_stride)
+    if controller in ("kernel", "kernel+agent"):
+        return ResidualRunner(plan, terrain_name, terrain, kernel, policy if controller == "kernel+agent" else None,
+                              device=device, seed=seed, episode_s=episode_s, substep_stride=substep_stride)
     raise ValueError(f"unknown controller {controller!r}")
