@@ -57,7 +57,7 @@ for stage in "$@"; do
       done
       sleep 5; nvidia-smi --query-gpu=memory.used --format=csv ;;
     trainbench)
-      for n in 16384 4096; do
+      for n in ${TB_SIZES:-16384 4096}; do
         log train-throughput $n
         timeout 150 kresl train --kernel kresl_warp/pretrained/kernel_base.pt --envs $n --steps 2M --device cuda:0 \
           --seed 0 --out /tmp/tp$n 2>&1 | grep -E "^it|preset|done" | tail -3 | tee "$OUT/train_tp$n.txt"
