@@ -21,7 +21,7 @@ def check_device(device: str) -> str:
     """Validate a Warp device name ('cpu', 'cuda', 'cuda:N') against what this machine has."""
     import warp as wp
 
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING
     if device == "cuda":
         device = "cuda:0"
     if device != "cpu" and not (device.startswith("cuda:") and device[5:].isdigit()):

@@ -58,7 +58,7 @@ def eval_cmd(
     """Evaluate MPC, kernel and kernel + residual agent on the paper's terrains and under pushes."""
     import warp as wp
 
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING
     from kresl_warp.evaluation import protocol as pr
     from kresl_warp.evaluation.runners import CONTROLLERS
 
@@ -173,7 +173,7 @@ def eval_cmd(
                 tmp.replace(out / "push_sweep.png")
     wall = time.time() - t0
 
-    meta = {"command": shlex.join(["kresl", "eval", *sys.argv[1:]]) if sys.argv else "kresl eval",
+    meta = {"command": shlex.join(["kresl", *sys.argv[1:]]) if len(sys.argv) > 1 else "kresl eval",
             "device": dev, "seed": seed, "episodes": episodes, "time_per_target": time_per_target,
             "kernel": str(kernel), "agent": str(agent) if policy is not None else None, "wall_s": wall,
             "overrides": overrides}

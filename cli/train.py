@@ -14,7 +14,7 @@ def _auto_device() -> str:
     import torch
     import warp as wp
 
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING
     return "cuda:0" if wp.is_cuda_available() and torch.cuda.is_available() else "cpu"
 
 

@@ -129,7 +129,7 @@ def run_bench(device: str, num_envs: int, seconds: float = 5.0, terrain=None, pr
     """Measure bare physics and full control-step throughput on ``device`` with ``num_envs`` envs."""
     from kresl_warp.sim import World
 
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING
     dev = wp.get_device(device)
     t0 = time.perf_counter()
     world = World(SimConfig(num_envs=num_envs, device=device), terrain=terrain)

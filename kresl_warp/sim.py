@@ -23,7 +23,7 @@ from kresl_warp.config import NUM_JOINTS, PDConfig, PushConfig, SimConfig, STAND
 from kresl_warp.kernels.pd import pd_kernel
 from kresl_warp.kernels.push import apply_push_kernel, push_schedule_kernel, start_push_kernel
 
-wp.config.quiet = True
+wp.config.log_level = wp.LOG_WARNING
 
 ASSET = Path(__file__).parent / "assets" / "a1.xml"
 """The A1 MJCF written from the published numbers."""
@@ -189,7 +189,7 @@ class World:
     ):
         import newton
 
-        wp.config.quiet = True  # importing newton can turn Warp's module-load messages back on
+        wp.config.log_level = wp.LOG_WARNING  # importing newton can turn Warp's module-load messages back on
         self.cfg = cfg = cfg or SimConfig()
         self.pd = pd or PDConfig()
         self.push_cfg = push or PushConfig()

@@ -75,7 +75,7 @@ def _run_schedule(device: str, n: int, seconds: float, dt: float, disabled_every
 def test_push_schedule_matches_spec_distributions(device):
     """4000 envs, 17 s of 200 Hz control steps (~12k pushes): KS tests on magnitudes, directions,
     intervals and the point on each face; face shares by area; all horizontal, all 0.3 s."""
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING
     n, dt, seconds = 4000, 0.005, 17.0
     r, counts, enabled = _run_schedule(device, n, seconds, dt, disabled_every=40)
 
@@ -177,7 +177,7 @@ def test_push_lasts_its_duration(device):
 
 def test_world_schedules_pushes_in_its_graph(device):
     """With ``PushConfig(enabled=True)`` the captured control step draws pushes when they are due."""
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING
     n = 4
     world = World(SimConfig(num_envs=n, device=device, gravity=0.0, init_height=1.0), push=PushConfig(enabled=True))
     first = world.next_push.numpy()
@@ -243,7 +243,7 @@ def test_push_off_com_changes_angular_momentum_by_r_cross_f(device):
     """Gravity off, the robot floating 1 m up (no contacts): a push F at trunk point p for T changes
     the angular momentum about the robot's COM by int (x_p - c) x F dt (= r x F T for the small
     motion here) within 5 %, and the linear momentum by F T."""
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING
     n = 4
     world = World(SimConfig(num_envs=n, device=device, gravity=0.0, init_height=1.0))
     for _ in range(4):
@@ -284,7 +284,7 @@ def test_push_off_com_changes_angular_momentum_by_r_cross_f(device):
 def test_push_substep_stride_scales_the_impulse(device):
     """``substep_stride=5`` (the force in one physics substep per control step, PyBullet's
     ``applyExternalForce`` called each control step): the linear momentum changes by F T / 5."""
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING
     n = 2
     world = World(SimConfig(num_envs=n, device=device, gravity=0.0, init_height=1.0),
                   push=PushConfig(substep_stride=5))

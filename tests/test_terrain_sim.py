@@ -153,7 +153,7 @@ class Drop:
 @functools.lru_cache(maxsize=None)
 def _drop(name: str, device: str) -> Drop:
     """Drop one A1 per env on course ``name`` (4 envs) and simulate 1.5 s under the standing PD."""
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING
     terrain = make_terrain(name)
     xy, yaw = _placements(name, terrain)
     n = len(xy)
@@ -246,7 +246,7 @@ def test_heightgrid_split_is_mujocos(device):
     says: MuJoCo splits each cell along (r, c)-(r+1, c+1), the diagonal the heights above assume."""
     import newton
 
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING
     grid = HeightGrid(np.array([[0.0, 0.3, 0.0], [0.2, 0.0, 0.1], [0.0, 0.05, 0.0]]), x0=0.0, y0=0.0, dx=1.0)
     pts = np.array([[0.3, 0.6], [0.6, 0.3], [1.3, 0.6], [1.6, 0.3], [0.3, 1.6], [0.6, 1.3], [1.3, 1.6], [1.6, 1.3]])
     r = 0.02

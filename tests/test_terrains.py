@@ -193,7 +193,7 @@ def test_sphere_rests_on_heightfield(device):
     height + radius: rows run along y, columns along x, the field centred on its shape origin."""
     import newton
 
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING
     r = 0.05
     a, b = _convention_grids()
     builder = newton.ModelBuilder()
@@ -220,7 +220,7 @@ def test_sphere_rests_on_terrain_ground(name, xy):
     ``height_at + r``: on a bump cell's flat top, a sinusoid crest, the stairs' landing."""
     import newton
 
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING
     t = make_terrain(name)
     r = 0.02
     if xy is None:  # centre of the flat 2x2-sample top of a bump cell
@@ -281,7 +281,7 @@ def test_seesaw_and_tabletop_limits_in_model():
 def test_moving_parts_stop_at_their_limit(name, torque, stop):
     import newton
 
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING
     model = _model(make_terrain(name))
     solver = newton.solvers.SolverMuJoCo(model, use_mujoco_cpu=True)
     s0, s1, control = model.state(), model.state(), model.control()

@@ -140,6 +140,8 @@ def test_torchscript_kernel_is_refused(tmp_path):
     (["--preset", "slow"], "unknown preset"),
     (["--device", "tpu"], "unknown device"),
     (["--terrain", "lava"], "unknown terrain"),
+    (["--minutes", "0"], "--minutes must be > 0"),
+    (["--push-stride", "0"], "--push-stride must be >= 1"),
 ])
 def test_bad_options(args, needle, tmp_path, kernel_file):
     out = tmp_path / "run"
@@ -245,3 +247,34 @@ def _run_onnx(path, obs: np.ndarray) -> np.ndarray:
         return ReferenceEvaluator(str(path)).run(None, {"obs": obs.astype(np.float32)})[0]
     sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     return sess.run(None, {"obs": obs.astype(np.float32)})[0]
+
+
+def test_policy_file_round_trip_and_refusals(tmp_path):
+    """A slim policy file written from a training checkpoint gives the checkpoint's actions; it
+    loads with weights_only=True, and a file holding code (a pickled object) is refused."""
+    import pickle
+
+    from tensordict import TensorDict
+
+    from kresl_warp.train import POLICY_KIND, RUN_KIND, _atomic_torch_save, build_actor, load_policy, rsl_rl_config
+    from kresl_warp.train import save_policy as _save
+
+    cfg = preset_config("fast", num_envs=8)
+    rcfg = rsl_rl_config(cfg)
+    actor = build_actor(rcfg, 54, 12)
+    ckpt = {"format": RUN_KIND, "rsl_rl_cfg": rcfg, "alg": {"actor_state_dict": actor.state_dict()}}
+    _atomic_torch_save(ckpt, tmp_path / "checkpoint.pt")
+    dst = _save(tmp_path, tmp_path / "agent.pt", {"steps": 1})
+    assert torch.load(dst, weights_only=True)["format"] == POLICY_KIND
+    obs = TensorDict({"policy": torch.randn(5, 54)}, batch_size=[5])
+    torch.testing.assert_close(load_policy(dst)(obs), actor.eval()(obs))
+
+    class Evil:
+        def __reduce__(self):
+            return (print, ("code ran",))
+
+    bad = tmp_path / "evil.pt"
+    with open(bad, "wb") as f:
+        pickle.dump({"format": POLICY_KIND, "x": Evil()}, f)
+    with pytest.raises(BadInput, match="not a readable checkpoint"):
+        load_policy(bad)
