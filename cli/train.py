@@ -18,6 +18,32 @@ def _auto_device() -> str:
     return "cuda:0" if wp.is_cuda_available() and torch.cuda.is_available() else "cpu"
 
 
+def _dist_rank() -> tuple[int, int] | None:
+    """(global rank, local rank) inside a torchrun worker with several processes, else None."""
+    import os
+
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1 and "LOCAL_RANK" in os.environ:
+        return int(os.environ.get("RANK", "0")), int(os.environ["LOCAL_RANK"])
+    return None
+
+
+def _launch_torchrun(gpus: int) -> None:
+    """Re-run this ``kresl train`` command under torchrun, one process per GPU, and exit with its code."""
+    import os
+    import subprocess
+    import sys
+
+    import torch
+
+    have = torch.cuda.device_count() if torch.cuda.is_available() else 0
+    if have < gpus:
+        raise BadInput(f"--gpus {gpus} needs {gpus} CUDA devices; this machine has {have}")
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={gpus}",
+           "-m", "kresl_warp.cli.app", *sys.argv[1:]]
+    env = dict(os.environ, NCCL_NVLS_ENABLE=os.environ.get("NCCL_NVLS_ENABLE", "0"))
+    raise typer.Exit(code=subprocess.call(cmd, env=env))
+
+
 def train(
     kernel: Path = typer.Option(None, "--kernel", help="Frozen kernel checkpoint (kresl fit-kernel output only; "
                                 "TorchScript files are refused); on --resume defaults to the run's own"),
@@ -35,12 +61,19 @@ def train(
                                     "control step (PyBullet's applyExternalForce semantics); default 1"),
     minutes: float = typer.Option(None, "--minutes", help="Also stop after this many minutes of training "
                                   "(checkpoint and export as at the end)"),
+    gpus: int = typer.Option(1, "--gpus", help="Train on N GPUs of this machine: one process per GPU through "
+                             "torchrun, --envs envs each, gradients averaged by rsl-rl-lib (NCCL)"),
 ) -> None:
     """Train the residual agent with PPO (rsl-rl-lib): TensorBoard logs, atomic checkpoints,
     Ctrl-C saves, --resume continues; ONNX + TorchScript policy and a learning curve at the end."""
     from kresl_warp import train as tr
 
+    rank = _dist_rank()
     try:
+        if gpus < 1:
+            raise BadInput(f"--gpus must be >= 1, got {gpus}")
+        if gpus > 1 and rank is None:
+            _launch_torchrun(gpus)  # re-runs this command once per GPU; does not return
         if push_stride is not None and push_stride < 1:
             raise BadInput(f"--push-stride must be >= 1, got {push_stride}")
         if minutes is not None and minutes <= 0:
@@ -55,6 +88,11 @@ def train(
 
             make_terrain(terrain)
         dev = check_device(device if device is not None else _auto_device())
+        if rank is not None:  # one torchrun worker: its own GPU, seed and (for rank > 0) scratch folder
+            dev = check_device(f"cuda:{rank[1]}")
+            seed = (seed or 0) + rank[0]
+            if rank[0] > 0:
+                out = out / f".rank{rank[0]}"
         if dev.startswith("cuda"):
             import torch
 

@@ -630,6 +630,8 @@ class Trainer:
             self.runner = OnPolicyRunner(self.env, copy.deepcopy(rsl_rl_config(self.cfg)), log_dir=None,
                                          device=self.env.device)
         self.alg = self.runner.alg
+        self.distributed = bool(getattr(self.runner, "is_distributed", False))
+        """Several torchrun processes: rsl-rl-lib averages the gradients over them (NCCL)."""
         gain = float(self.cfg.ppo.output_gain)
         if gain != 1.0 and not self.resume:
             last = [m for m in self.alg.actor.modules() if isinstance(m, torch.nn.Linear)][-1]
@@ -677,6 +679,8 @@ class Trainer:
                 obs = self.env.get_observations()
                 self.env.pop_stats()
                 self.alg.train_mode()
+                if self.distributed:  # every process starts from rank 0's weights
+                    self.alg.broadcast_parameters()
                 while self.iteration < self.cfg.num_iterations and not stop.requested and not self._out_of_time():
                     obs, row = self._iteration(obs, stop)
                     if row is None:  # stopped mid-rollout: that rollout is dropped

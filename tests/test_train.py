@@ -142,6 +142,8 @@ def test_torchscript_kernel_is_refused(tmp_path):
     (["--terrain", "lava"], "unknown terrain"),
     (["--minutes", "0"], "--minutes must be > 0"),
     (["--push-stride", "0"], "--push-stride must be >= 1"),
+    (["--gpus", "0"], "--gpus must be >= 1"),
+    (["--gpus", "64"], "needs 64 CUDA devices"),
 ])
 def test_bad_options(args, needle, tmp_path, kernel_file):
     out = tmp_path / "run"
