@@ -410,3 +410,28 @@ def test_episode_length_buf_is_writable(env):
     assert env.episode_step.numpy().tolist() == list(range(N))
     env.reset()
     assert env.episode_length_buf.sum() == 0
+
+
+def test_fall_height_is_measured_against_the_feet():
+    """A robot standing 0.5 m below where its episode started (a plate tilted away, a step down)
+    has not fallen; one whose trunk sits at its feet's height (legs folded up beside it) has, at
+    the same trunk height and orientation."""
+    import warp as wp
+
+    from kresl_warp.config import STAND_Q
+    from kresl_warp.envs import episode as ep
+    from kresl_warp.envs.config import FallConfig
+
+    f = FallConfig()
+    stand = np.tile(np.asarray(STAND_Q, np.float32), 4)
+    folded = np.tile(np.array([0.0, np.pi / 2, -0.3], np.float32), 4)  # thighs horizontal: feet at hip height
+    q = wp.array(np.stack([stand, folded]), dtype=float, device="cpu")
+    tf = wp.array([wp.transform(wp.vec3(0.0, 0.0, -0.25), wp.quat_identity())] * 2, dtype=wp.transform, device="cpu")
+    zeros = wp.zeros(2, dtype=wp.int32, device="cpu")
+    target = wp.array(np.full((2, 2), 5.0, np.float32), dtype=float, device="cpu")
+    outs = [wp.zeros(2, dtype=wp.int32, device="cpu"), wp.zeros(2, dtype=wp.int32, device="cpu"),
+            wp.zeros(2, dtype=float, device="cpu")] + [wp.zeros(2, dtype=wp.int32, device="cpu") for _ in range(4)]
+    wp.launch(ep.termination_kernel, dim=2,
+              inputs=[tf, q, zeros, zeros, target, 0.5, f.min_height, float(np.cos(np.radians(f.max_tilt_deg))),
+                      f.contact_steps, 1000], outputs=outs, device="cpu")
+    assert list(outs[4].numpy()) == [0, 1]

@@ -35,14 +35,14 @@ class RewardConfig:
 class FallConfig:
     """When an episode ends in a fall (our choice; the paper gives no thresholds).
 
-    A fall is any of: the trunk origin lower than ``min_height`` above the ground height of the
-    episode's start point; the trunk tilted more than ``max_tilt_deg`` from upright; the trunk or
+    A fall is any of: the trunk origin less than ``min_height`` above its lowest foot centre (so a
+    tilting plate or a step down is not a fall, a robot on its belly is); the trunk tilted more than ``max_tilt_deg`` from upright; the trunk or
     a thigh touching anything for ``contact_steps`` consecutive control steps (the world's
     ``body_contact`` flag; a brief graze of a thigh on a bump edge is not a fall).
     """
 
     min_height: float = 0.12
-    """Trunk height [m] above the start ground below which the robot has fallen (stand: ~0.27)."""
+    """Trunk height [m] above the lowest foot centre below which the robot has fallen (stand: ~0.25)."""
     max_tilt_deg: float = 50.0
     """Angle between the trunk z axis and world z above which the robot has fallen [deg]."""
     contact_steps: int = 10

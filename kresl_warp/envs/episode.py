@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from kresl_warp.kernels.ik import leg_ik
+from kresl_warp.kernels.ik import leg_fk, leg_ik
 from kresl_warp.kernels.lpf import lpf_update
 
 STAT_NAMES = (
@@ -112,9 +112,9 @@ def residual_feet_kernel(
 @wp.kernel
 def termination_kernel(
     root_tf: wp.array(dtype=wp.transform),
+    joint_pos: wp.array2d(dtype=float),
     body_contact: wp.array(dtype=wp.int32),
     blown_up: wp.array(dtype=wp.int32),
-    ground_z: wp.array(dtype=float),
     target: wp.array2d(dtype=float),
     d_min: float,
     min_height: float,
@@ -131,16 +131,18 @@ def termination_kernel(
 ):
     """Falls, time-outs and target distance after the physics. Launch with ``dim=num_envs``.
 
-    fall = trunk lower than ``min_height`` above ``ground_z``, or trunk z axis' world-z component
-    below ``min_up_z`` (cos of the tilt limit), or ``contact_run >= contact_steps``. A blown-up env
+    fall = trunk origin less than ``min_height`` above its lowest foot centre (forward kinematics
+    of ``joint_pos``; measured against the feet, not a ground height, so a plate tilting away or a
+    step down is no fall), or trunk z axis' world-z component below ``min_up_z`` (cos of the tilt
+    limit), or ``contact_run >= contact_steps``. A blown-up env
     (already reset by the world) ends its episode as a time-out (truncated, not penalised).
     ``episode_step`` counts this step; the episode times out at ``max_steps``.
 
     Args:
         root_tf: trunk pose. Shape: (num_envs,)
+        joint_pos: leg joint angles. Shape: (num_envs, 12)
         body_contact: trunk or thigh contact (World.body_contact). Shape: (num_envs,), int32
         blown_up: the world reset this env this step. Shape: (num_envs,), int32
-        ground_z: ground height at the episode's start [m]. Shape: (num_envs,)
         target: planar target (world) [m]. Shape: (num_envs, 2)
         d_min: reach radius [m].
         min_height, min_up_z, contact_steps: fall thresholds (:class:`FallConfig`).
@@ -166,13 +168,18 @@ def termination_kernel(
         run = contact_run[i] + 1
     contact_run[i] = run
 
+    z_foot = float(1.0e9)
+    for leg in range(4):
+        q = wp.vec3(joint_pos[i, 3 * leg], joint_pos[i, 3 * leg + 1], joint_pos[i, 3 * leg + 2])
+        z_foot = wp.min(z_foot, wp.transform_point(tf, leg_fk(leg, q))[2])
+
     f = int(0)
     t = int(0)
     r = int(0)
     if blown_up[i] != 0:
         t = 1
     else:
-        if p[2] - ground_z[i] < min_height or up[2] < min_up_z or run >= contact_steps:
+        if p[2] - z_foot < min_height or up[2] < min_up_z or run >= contact_steps:
             f = 1
         elif step >= max_steps:
             t = 1

@@ -260,7 +260,7 @@ class ResidualEnv(VecEnv):
         f = c.fall
         wp.launch(
             ep.termination_kernel, dim=n,
-            inputs=[w.root_tf, w.body_contact, w.blown_up, self.ground_z, self.target, float(c.command.d_min),
+            inputs=[w.root_tf, w.joint_pos, w.body_contact, w.blown_up, self.target, float(c.command.d_min),
                     float(f.min_height), float(math.cos(math.radians(f.max_tilt_deg))), int(f.contact_steps),
                     int(self.max_episode_length)],
             outputs=[self.contact_run, self.episode_step, self.distance, self.reached, self.fall, self.timeout,

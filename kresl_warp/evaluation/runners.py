@@ -87,7 +87,6 @@ class MPCRunner:
         self._plan = wp.array(targets, dtype=float, device=d)
         self.target = self.expert.cg.target
         self.target.assign(targets[:, 0])
-        self.ground_z = wp.array(starts[:, 2], dtype=float, device=d)
         z = lambda dtype: wp.zeros(n, dtype=dtype, device=d)  # noqa: E731
         self.contact_run, self.episode_step = z(wp.int32), z(wp.int32)
         self.distance, self.reached, self.fall, self.timeout, self.done = (z(float), z(wp.int32), z(wp.int32),
@@ -105,7 +104,7 @@ class MPCRunner:
         self.expert.step()
         wp.launch(
             ep.termination_kernel, dim=n,
-            inputs=[w.root_tf, w.body_contact, w.blown_up, self.ground_z, self.target, self._d_min,
+            inputs=[w.root_tf, w.joint_pos, w.body_contact, w.blown_up, self.target, self._d_min,
                     float(f.min_height), float(math.cos(math.radians(f.max_tilt_deg))), int(f.contact_steps),
                     2**30],
             outputs=[self.contact_run, self.episode_step, self.distance, self.reached, self.fall, self.timeout,
