@@ -281,7 +281,9 @@ def plot_push_sweep(sweep: dict, path: Path) -> None:
     if list(f) == list(PUSH_FORCES):
         for name, vals in PAPER_PUSH.items():
             ax.plot(f, vals, "--", alpha=0.6, label=f"paper {name}")
-    ax.set_xlabel("push force [N] (0.3 s, random direction and trunk point)")
+    stride = int(sweep.get("substep_stride", 1))
+    how = "continuous" if stride == 1 else f"acting in 1 of every {stride} physics substeps"
+    ax.set_xlabel(f"push force [N] ({sweep.get('duration', 0.3):g} s, {how}; random direction and trunk point)")
     ax.set_ylabel("success (target reached)")
     ax.set_ylim(-0.05, 1.05)
     ax.grid(alpha=0.3)
