@@ -124,7 +124,6 @@ def eval_cmd(
 
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-    from rich.table import Table
 
     console = Console(stderr=True)
     out.mkdir(parents=True, exist_ok=True)
@@ -160,17 +159,12 @@ def eval_cmd(
                                         workers=nworkers, progress=progress,
                                         video_recorders=recorders if i == 0 else None)
                 results.append(r)
-                png = out / f"trajectories_{name}.png"
-                tmp = out / f".{png.name}.tmp.png"
-                pr.plot_trajectories(r, t, tmp)
-                tmp.replace(png)
+                pr.save_png(pr.plot_trajectories, out / f"trajectories_{name}.png", r, t)
             if pushes:
                 sweep = pr.push_sweep(ctrls, attempts=attempts, device=dev, seed=seed, kernel=prior, policy=policy,
                                       time_per_target=time_per_target, workers=nworkers, progress=progress,
                                       substep_stride=push_stride)
-                tmp = out / ".push_sweep.tmp.png"
-                pr.plot_push_sweep(sweep, tmp)
-                tmp.replace(out / "push_sweep.png")
+                pr.save_png(pr.plot_push_sweep, out / "push_sweep.png", sweep)
     wall = time.time() - t0
 
     meta = {"command": shlex.join(["kresl", *sys.argv[1:]]) if len(sys.argv) > 1 else "kresl eval",
@@ -179,25 +173,14 @@ def eval_cmd(
             "overrides": overrides}
     md = [f"# kresl eval\n\n`{meta['command']}` — {dev}, {wall:.0f} s\n"]
     if results:
-        table = Table(title="terrain courses (mean ± std over episodes)")
-        for h in pr.TERRAIN_HEADER:
-            table.add_column(h, justify="left" if h in ("terrain", "controller") else "right")
         rows = pr.terrain_rows(results)
-        for row in rows:
-            table.add_row(*row)
-        Console(width=max(Console().width, 130)).print(table)
+        _print_table("terrain courses (mean ± std over episodes)", pr.TERRAIN_HEADER, rows, left=2)
         md.append(pr.markdown_table(pr.TERRAIN_HEADER, rows))
     if sweep is not None:
         header, rows = pr.push_rows(sweep)
-        table = Table(title=f"push sweep: success per force [N] ({attempts} attempts)")
-        for h in header:
-            table.add_column(h, justify="right")
-        for row in rows:
-            table.add_row(*row)
-        Console(width=max(Console().width, 130)).print(table)
+        _print_table(f"push sweep: success per force [N] ({attempts} attempts)", header, rows, left=1)
         md.append("\n## Push sweep (success = target reached)\n\n" + pr.markdown_table(header, rows))
-    pr.write_json(out / "eval.json", pr.json_ready(results, sweep, meta) if jobs == 1 or len(units) < 2
-                  else {"meta": meta, "terrains": results, "push_sweep": sweep})
+    pr.write_json(out / "eval.json", pr.json_ready(results, sweep, meta))
     from kresl_warp.config import atomic_write_text
 
     atomic_write_text(out / "eval.md", "\n".join(md))
@@ -209,6 +192,19 @@ def eval_cmd(
         write_video(video, segs)
         console.print(f"video: {video}")
     console.print(f"wrote {out}/eval.json, eval.md and PNGs ({wall:.0f} s)")
+
+
+def _print_table(title: str, header: list[str], rows: list[list[str]], left: int) -> None:
+    """A rich table on stdout; the first ``left`` columns (names) left-aligned, numbers right."""
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=title)
+    for i, h in enumerate(header):
+        table.add_column(h, justify="left" if i < left else "right")
+    for row in rows:
+        table.add_row(*row)
+    Console(width=max(Console().width, 130)).print(table)
 
 
 def _run_parallel(units: list[str], out: Path, jobs: int, workers: int, args: dict, console) -> tuple[list, dict]:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from kresl_warp.config import SimConfig, atomic_write_text
+from kresl_warp.config import SimConfig, atomic_write_text, save_png
 
 VX = np.round(np.linspace(-0.5, 0.5, 11), 3)
 VY = np.round(np.linspace(-0.2, 0.2, 5), 3)
@@ -256,6 +256,4 @@ def _write(out: Path, name: str, result: dict, plot) -> None:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / f"{name}.json", json.dumps(result, indent=1) + "\n")
-    tmp = out / f".{name}.tmp.png"
-    plot(result, tmp)
-    tmp.replace(out / f"{name}.png")
+    save_png(plot, out / f"{name}.png", result)

@@ -215,6 +215,17 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
         raise
 
 
+def save_png(plot, path: str | os.PathLike, *args) -> None:
+    """``plot(*args, tmp)`` into a temp file beside ``path``, then rename: no half-written PNG."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    try:
+        plot(*args, tmp)
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
 def save_config(cfg: Any, path: str | os.PathLike) -> None:
     """Write a config dataclass as JSON (atomically)."""
     atomic_write_text(path, json.dumps(to_dict(cfg), indent=2) + "\n")

@@ -95,8 +95,8 @@ def test_push_plan_forces_and_points():
     ang = np.arctan2(force[:, 1], force[:, 0])
     assert np.histogram(ang, bins=4, range=(-np.pi, np.pi))[0].min() > 15
     h = np.asarray(TRUNK_HALF)
-    on_face = np.isclose(np.abs(point), h, atol=1e-12)
-    assert np.all(on_face.any(axis=1)) and np.all(np.abs(point) <= h + 1e-12)
+    on_face = np.isclose(np.abs(point), h, rtol=0, atol=1e-6)  # float32 points
+    assert np.all(on_face.any(axis=1)) and np.all(np.abs(point) <= h + 1e-6)
 
 
 def test_mpc_reaches_target_and_a_huge_push_topples_it():

@@ -16,10 +16,13 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+import warp as wp
 
+from kresl_warp.config import save_png  # noqa: F401  (re-exported for the CLI)
 from kresl_warp.evaluation.plan import EvalPlan, protocol_plan
 from kresl_warp.evaluation.runners import make_runner
 from kresl_warp.evaluation.tracker import END_NAMES, RUNNING, EpisodeTracker
+from kresl_warp.kernels.push import random_point_on_box
 
 EVAL_TERRAINS = ("tabletop", "seesaw", "sinusoidal", "stairs", "flat")
 """Terrains of ``kresl eval --terrain all`` (the paper's four courses, then flat ground)."""
@@ -126,16 +129,20 @@ def evaluate_terrain(terrain_name: str, terrain, controllers: list[str], *, epis
     return out
 
 
-def random_trunk_points(rng: np.random.Generator, n: int) -> np.ndarray:
-    """Uniform random points on the trunk box's surface, trunk frame [m]. Shape: (n, 3)."""
+@wp.kernel
+def _trunk_points_kernel(seed: int, half: wp.vec3, points: wp.array(dtype=wp.vec3)):
+    i = wp.tid()
+    points[i] = random_point_on_box(wp.rand_init(seed, i), half)
+
+
+def random_trunk_points(seed: int, n: int) -> np.ndarray:
+    """Uniform random points on the trunk box's surface, trunk frame [m], drawn by the training
+    pushes' own :func:`~kresl_warp.kernels.push.random_point_on_box`. Shape: (n, 3)."""
     from kresl_warp.sim import TRUNK_HALF
 
-    h = np.asarray(TRUNK_HALF)
-    areas = np.array([h[1] * h[2], h[0] * h[2], h[0] * h[1]])
-    axis = rng.choice(3, size=n, p=areas / areas.sum())
-    p = rng.uniform(-1.0, 1.0, size=(n, 3)) * h
-    p[np.arange(n), axis] = np.where(rng.random(n) < 0.5, -1.0, 1.0) * h[axis]
-    return p
+    pts = wp.zeros(n, dtype=wp.vec3, device="cpu")
+    wp.launch(_trunk_points_kernel, dim=n, inputs=[int(seed), wp.vec3(*TRUNK_HALF)], outputs=[pts], device="cpu")
+    return pts.numpy().astype(np.float64)
 
 
 def push_plan(forces, attempts: int, seed: int, distance: float = 3.0) -> tuple[EvalPlan, np.ndarray, np.ndarray]:
@@ -150,7 +157,7 @@ def push_plan(forces, attempts: int, seed: int, distance: float = 3.0) -> tuple[
     ang = rng.uniform(-np.pi, np.pi, n)
     f = np.column_stack([forces * np.cos(ang), forces * np.sin(ang), np.zeros(n)])
     plan = EvalPlan(starts=starts, targets=targets, start_index=np.zeros(n, dtype=int))
-    return plan, f, random_trunk_points(rng, n)
+    return plan, f, random_trunk_points(seed, n)
 
 
 def push_sweep(controllers: list[str], *, attempts: int, device: str, seed: int, kernel, policy,
@@ -211,12 +218,11 @@ def markdown_table(header: list[str], rows: list[list[str]]) -> str:
 
 
 def json_ready(results: list[dict], sweep: dict | None, meta: dict) -> dict:
-    """Everything but trajectories and recorders, for ``eval.json``."""
-    terr = []
-    for r in results:
-        rr = {k: v for k, v in r.items() if k != "controllers"}
-        rr["controllers"] = {n: {"summary": c["summary"], "episodes": c["episodes"]} for n, c in r["controllers"].items()}
-        terr.append(rr)
+    """``eval.json``: the results without trajectories and video recorders (results read back from
+    another ``eval.json`` pass through unchanged)."""
+    terr = [{**{k: v for k, v in r.items() if k != "controllers"},
+             "controllers": {n: {"summary": c["summary"], "episodes": c["episodes"]}
+                             for n, c in r["controllers"].items()}} for r in results]
     return {"meta": meta, "terrains": terr, "push_sweep": sweep}
 
 
