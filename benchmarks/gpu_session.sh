@@ -13,6 +13,7 @@
 #   eval                the full protocol: every terrain x controller plus the push sweep, with the new agent
 #   gather              waits for the fits and tars kernels + metrics
 #   tests               the CUDA tests
+#   terraintests        (in the background) the terrain drop/seesaw/tabletop tests on CUDA; `wait` collects it
 #   bash benchmarks/gpu_session.sh STAGE...
 set -uo pipefail
 export PYTHONPATH=/tmp/site WARP_CACHE_PATH=/tmp/warpcache PATH=/tmp/site/bin:$PATH
@@ -28,6 +29,11 @@ for stage in "$@"; do
       KRESL_TEST_DEVICES=cuda:0 timeout 420 python3 -m pytest -q -x -p no:cacheprovider tests/test_sim.py \
         tests/test_pd.py tests/test_kinematics.py tests/test_gait.py tests/test_command.py tests/test_lpf.py \
         2>&1 | tail -6 | tee "$OUT/cuda_tests.txt" ;;
+    terraintests)
+      log terraintests
+      ( KRESL_TEST_DEVICES=cuda:0 timeout 420 python3 -m pytest -q -p no:cacheprovider tests/test_terrain_sim.py \
+        > "$OUT/cuda_terrain_tests.txt" 2>&1 ) &
+      ;;
     bench)
       log bench
       timeout 400 kresl bench --device cuda:0 --envs 4096 --envs 16384 --seconds 4 --out "$OUT/bench_flat.json" \
@@ -64,9 +70,12 @@ for stage in "$@"; do
       done ;;
     train)
       log train
-      timeout 420 kresl train --kernel kresl_warp/pretrained/kernel_base.pt --envs 4096 --steps 40M --minutes ${TRAIN_MINUTES:-3} \
-        --device cuda:0 --seed 0 --push-stride ${PUSH_STRIDE:-5} --out /tmp/train4k 2>&1 | grep -E "^it|preset|done" | awk 'NR%10==1' | tail -40 \
+      # SIGINT at the time-out: the trainer saves a checkpoint and exports as at the end
+      timeout -s INT -k 40 ${TRAIN_TIMEOUT:-420} kresl train --kernel kresl_warp/pretrained/kernel_base.pt --envs ${TRAIN_ENVS:-4096} \
+        --steps 200M --minutes ${TRAIN_MINUTES:-3} \
+        --device cuda:0 --seed 0 --push-stride ${PUSH_STRIDE:-5} --out /tmp/train4k 2>&1 | tee /tmp/train4k.log | grep -E "^it|preset|done" | awk 'NR%10==1' | tail -40 \
         | tee "$OUT/train4k.txt"
+      tail -n 15 /tmp/train4k.log > "$OUT/train4k_tail.txt"
       python3 -c "from kresl_warp.train import save_policy; save_policy('/tmp/train4k', '/tmp/train4k/agent.pt')"
       tar czf "$OUT/train4k.tgz" -C /tmp/train4k agent.pt metrics.csv learning_curve.png train.json command.txt \
         policy.onnx
@@ -102,6 +111,7 @@ for stage in "$@"; do
       tar czf "$OUT/fits.tgz" --exclude=tb -C /tmp fit_base fit_ind fit_ext ;;
   esac
 done
+wait
 log done
 # at most 8 files come back from a device call: pack this call's small files into one tarball
 ( cd "$OUT" && files=$(ls | grep -v '\.tgz$') && [ -n "$files" ] && tar czf small.tgz $files && rm -f $files ) || true

@@ -16,6 +16,7 @@ from pathlib import Path
 import typer
 
 from kresl_warp.cli.common import BadInput, check_device, fail
+from kresl_warp.evaluation.plan import TIME_PER_TARGET
 
 
 def _parse_sets(items: list[str] | None) -> dict[str, str]:
@@ -40,7 +41,7 @@ def eval_cmd(
                                  "locations, repeated with small perturbations)"),
     pushes: bool = typer.Option(False, "--pushes", help="Run the push-recovery sweep (flat ground, 250..900 N)"),
     attempts: int = typer.Option(10, "--attempts", help="Push-sweep attempts per force and controller"),
-    time_per_target: float = typer.Option(20.0, "--time-per-target", help="Seconds allowed per target"),
+    time_per_target: float = typer.Option(TIME_PER_TARGET, "--time-per-target", help="Seconds allowed per target"),
     kernel: Path = typer.Option(None, "--kernel", help="Kernel checkpoint (default: the shipped kernel-base)"),
     agent: Path = typer.Option(None, "--agent", help="Residual policy: a kresl train run dir, checkpoint or "
                                "policy file (default: the shipped agent)"),

@@ -13,7 +13,7 @@ import warp as wp
 from typer.testing import CliRunner
 
 from kresl_warp.cli.app import app
-from kresl_warp.evaluation.plan import crossing_targets, protocol_plan
+from kresl_warp.evaluation.plan import TIME_PER_TARGET, crossing_targets, protocol_plan
 from kresl_warp.evaluation.protocol import PUSH_FORCES, push_plan, summarize
 from kresl_warp.evaluation.tracker import BLOWUP, FALL, RUNNING, SUCCESS, TIMEOUT, EpisodeTracker
 from kresl_warp.sim import TRUNK_HALF
@@ -51,6 +51,47 @@ def test_plan_tabletop_crosses_the_plate_and_repeats_are_perturbed():
         d = np.abs(rep[:, :2] - base[:, :2])
         assert np.all(d <= 0.05 + 1e-12) and np.any(d > 0)
     assert np.all(plan.start_index == np.arange(16) % 4)
+
+
+def _ideal_base_times(plan, dt=0.005):
+    """Seconds an ideal base (moves exactly as commanded) needs for each target of ``plan``,
+    driven by test_command's NumPy twin of the command generator. Shape: (E, K)."""
+    from test_command import _p, chase_np, rate_limit_np
+
+    from kresl_warp.kernels.command import command_params
+
+    p = _p(command_params())
+    x, y, _, yaw = (plan.starts[:, i].astype(np.float64) for i in range(4))
+    cmd = np.zeros((plan.num_episodes, 3))
+    times = np.zeros((plan.num_episodes, plan.num_targets))
+    for k in range(plan.num_targets):
+        tgt = plan.targets[:, k]
+        going = np.ones(plan.num_episodes, bool)
+        step = 0
+        while going.any():
+            dx, dy = tgt[:, 0] - x, tgt[:, 1] - y
+            going &= np.hypot(dx, dy) > p["d_min"]
+            if step % p["decimation"] == 0:
+                px, py = np.cos(yaw) * dx + np.sin(yaw) * dy, -np.sin(yaw) * dx + np.cos(yaw) * dy
+                cmd = np.where(going[:, None], rate_limit_np(cmd, chase_np(px, py, p), p["max_delta"]), cmd)
+            g = going.astype(float)
+            x = x + g * dt * (np.cos(yaw) * cmd[:, 0] - np.sin(yaw) * cmd[:, 1])
+            y = y + g * dt * (np.sin(yaw) * cmd[:, 0] + np.cos(yaw) * cmd[:, 1])
+            yaw = yaw + g * dt * cmd[:, 2]
+            times[:, k] += g * dt
+            step += 1
+            assert step * dt < 10 * TIME_PER_TARGET
+    return times
+
+
+@pytest.mark.parametrize("name", ["tabletop", "seesaw", "sinusoidal", "stairs", "flat"])
+def test_time_limit_admits_an_ideal_base(name):
+    """The per-target limit leaves room for the command generator's own ramps: an ideal base
+    following the commands reaches every target of the plan in well under the limit."""
+    plan = protocol_plan(None if name == "flat" else make_terrain(name, {}), 8)
+    times = _ideal_base_times(plan)
+    assert times.max() <= TIME_PER_TARGET / 1.5, times.max(axis=0)
+    assert times.min() > 2.0  # every target is a walk, not a formality
 
 
 def test_crossing_targets_alternate():

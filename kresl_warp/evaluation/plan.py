@@ -17,6 +17,12 @@ import numpy as np
 
 NUM_STARTS = 4
 NUM_TARGETS = 5
+TIME_PER_TARGET = 40.0
+"""Seconds allowed per target (the paper names a limit but not its value). The SPEC's command
+generator ramps every component by at most 0.1 per second, so an ideal base that follows its
+commands exactly needs 12-13 s for a tabletop crossing, 17-20 s for the seesaw and stairs (each
+return leg is a U-turn plus the crossing) and 25 s for the 8 m sinusoid; 40 s is 1.6x the slowest
+of those (tests/test_eval.py checks every plan target against it)."""
 
 
 @dataclass

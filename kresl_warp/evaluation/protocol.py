@@ -19,7 +19,7 @@ import numpy as np
 import warp as wp
 
 from kresl_warp.config import save_png  # noqa: F401  (re-exported for the CLI)
-from kresl_warp.evaluation.plan import EvalPlan, protocol_plan
+from kresl_warp.evaluation.plan import TIME_PER_TARGET, EvalPlan, protocol_plan
 from kresl_warp.evaluation.runners import make_runner
 from kresl_warp.evaluation.tracker import END_NAMES, RUNNING, EpisodeTracker
 from kresl_warp.kernels.push import random_point_on_box
@@ -161,7 +161,7 @@ def push_plan(forces, attempts: int, seed: int, distance: float = 3.0) -> tuple[
 
 
 def push_sweep(controllers: list[str], *, attempts: int, device: str, seed: int, kernel, policy,
-               forces=PUSH_FORCES, push_time: float = 2.0, duration: float = 0.3, time_per_target: float = 20.0,
+               forces=PUSH_FORCES, push_time: float = 2.0, duration: float = 0.3, time_per_target: float = TIME_PER_TARGET,
                workers: int = 0, progress: Progress | None = None, substep_stride: int = 1) -> dict:
     """Push-recovery success per force and controller (see the module docstring)."""
     plan, force, point = push_plan(forces, attempts, seed)
