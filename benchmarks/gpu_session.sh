@@ -95,7 +95,7 @@ for stage in "$@"; do
     eval)
       log eval
       agent=/tmp/train4k/agent.pt; [ -f $agent ] || agent=kresl_warp/pretrained/agent.pt
-      ( time timeout 560 kresl eval --terrain all --pushes --device cuda:0 --agent $agent --workers ${EVAL_WORKERS:-14} --jobs 6 --push-stride ${PUSH_STRIDE:-5} \
+      ( time timeout ${EVAL_TIMEOUT:-560} kresl eval --terrain all --pushes --device cuda:0 --agent $agent --workers ${EVAL_WORKERS:-14} --jobs 6 --push-stride ${PUSH_STRIDE:-5} \
         --out /tmp/eval ) 2>&1 | grep -v "^Module" | tail -40 | tee "$OUT/eval.txt"
       tar czf "$OUT/eval.tgz" -C /tmp eval ;;
     gather)
