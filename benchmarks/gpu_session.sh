@@ -11,6 +11,7 @@
 #   train               `kresl train --preset fast` at 4096 envs for TRAIN_MINUTES (default 4)
 #   fits                waits for the collections, starts (background) fit-kernel base/ind/ext on the new data
 #   eval                the full protocol: every terrain x controller plus the push sweep, with the new agent
+#                       (EVAL_JOBS processes, one per terrain-or-sweep x controller pair; EVAL_TIMEOUT s)
 #   gather              waits for the fits and tars kernels + metrics
 #   tests               the CUDA tests
 #   terraintests        (in the background) the terrain drop/seesaw/tabletop tests on CUDA; `wait` collects it
@@ -95,7 +96,7 @@ for stage in "$@"; do
     eval)
       log eval
       agent=/tmp/train4k/agent.pt; [ -f $agent ] || agent=kresl_warp/pretrained/agent.pt
-      ( time timeout ${EVAL_TIMEOUT:-560} kresl eval --terrain all --pushes --device cuda:0 --agent $agent --workers ${EVAL_WORKERS:-14} --jobs 6 --push-stride ${PUSH_STRIDE:-5} \
+      ( time timeout ${EVAL_TIMEOUT:-560} kresl eval --terrain all --pushes --device cuda:0 --agent $agent --workers ${EVAL_WORKERS:-8} --jobs ${EVAL_JOBS:-12} --push-stride ${PUSH_STRIDE:-5} \
         --out /tmp/eval ) 2>&1 | grep -v "^Module" | tail -40 | tee "$OUT/eval.txt"
       tar czf "$OUT/eval.tgz" -C /tmp eval ;;
     gather)

@@ -53,8 +53,8 @@ def eval_cmd(
     video: Path = typer.Option(None, "--video", help="Render one episode per controller to this .mp4"),
     push_stride: int = typer.Option(1, "--push-stride", help="Sweep pushes act in every Nth physics substep: "
                                     "1 = continuously for 0.3 s (SPEC), 5 = once per control step (PyBullet)"),
-    jobs: int = typer.Option(1, "--jobs", help="Run terrains and the push sweep in this many parallel "
-                             "processes (each gets a share of --workers); 1: all in this process"),
+    jobs: int = typer.Option(1, "--jobs", help="Run every (terrain or push sweep, controller) pair as its "
+                             "own process, this many at a time (the MPC ones share --workers); 1: all in this process"),
 ) -> None:
     """Evaluate MPC, kernel and kernel + residual agent on the paper's terrains and under pushes."""
     import warp as wp
@@ -130,11 +130,15 @@ def eval_cmd(
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     results, sweep = [], None
-    units = list(terrains) + (["pushes"] if pushes else [])
+    units = [(u, c) for u in list(terrains) + (["pushes"] if pushes else []) for c in ctrls]
     if jobs > 1 and len(units) > 1:
-        args = dict(push_stride=push_stride, controller=controller, episodes=episodes, attempts=attempts, time_per_target=time_per_target,
+        args = dict(push_stride=push_stride, episodes=episodes, attempts=attempts, time_per_target=time_per_target,
                     kernel=kernel, agent=agent if policy is not None else None, device=dev, seed=seed, sets=sets)
         results, sweep = _run_parallel(units, out, min(jobs, len(units)), nworkers, args, console)
+        for r in results:
+            pr.save_png(pr.plot_trajectories, out / f"trajectories_{r['terrain']}.png", r, terrains[r["terrain"]])
+        if sweep is not None:
+            pr.save_png(pr.plot_push_sweep, out / "push_sweep.png", sweep)
     else:
         recorders = None
         if video is not None:
@@ -161,6 +165,7 @@ def eval_cmd(
                                         video_recorders=recorders if i == 0 else None)
                 results.append(r)
                 pr.save_png(pr.plot_trajectories, out / f"trajectories_{name}.png", r, t)
+                pr.save_trajectories(r, out / f"trajectories_{name}.npz")
             if pushes:
                 sweep = pr.push_sweep(ctrls, attempts=attempts, device=dev, seed=seed, kernel=prior, policy=policy,
                                       time_per_target=time_per_target, workers=nworkers, progress=progress,
@@ -171,7 +176,7 @@ def eval_cmd(
     meta = {"command": shlex.join(["kresl", *sys.argv[1:]]) if len(sys.argv) > 1 else "kresl eval",
             "device": dev, "seed": seed, "episodes": episodes, "time_per_target": time_per_target,
             "kernel": str(kernel), "agent": str(agent) if policy is not None else None, "wall_s": wall,
-            "overrides": overrides}
+            "overrides": overrides, "jobs": jobs}
     md = [f"# kresl eval\n\n`{meta['command']}` — {dev}, {wall:.0f} s\n"]
     if results:
         rows = pr.terrain_rows(results)
@@ -208,42 +213,52 @@ def _print_table(title: str, header: list[str], rows: list[list[str]], left: int
     Console(width=max(Console().width, 130)).print(table)
 
 
-def _run_parallel(units: list[str], out: Path, jobs: int, workers: int, args: dict, console) -> tuple[list, dict]:
-    """Run each unit (a terrain, or "pushes") as its own ``kresl eval`` process, ``jobs`` at a
-    time, into ``out/.parts/UNIT``; move their PNGs into ``out`` and return (terrain results,
-    push sweep) read back from their ``eval.json``."""
+def _run_parallel(units: list[tuple[str, str]], out: Path, jobs: int, workers: int, args: dict,
+                  console) -> tuple[list, dict]:
+    """Run each unit, a (terrain or "pushes", controller) pair, as its own ``kresl eval`` process,
+    ``jobs`` at a time (the push sweep and MPC units, the longest, first), into
+    ``out/.parts/UNIT__CONTROLLER``. Returns (terrain results with the controllers merged in
+    ``units`` order, trajectories included, and the merged push sweep), read back from the parts'
+    ``eval.json`` and ``trajectories_*.npz``; writes the merged ``trajectories_*.npz`` into ``out``
+    and removes the parts."""
     import json
     import shutil
     import subprocess
 
+    import numpy as np
+
+    from kresl_warp.evaluation import protocol as pr
+
     parts = out / ".parts"
-    # QP workers in proportion to each unit's envs (the push sweep has attempts x 14 of them)
-    size = {u: (args["attempts"] * 14 if u == "pushes" else args["episodes"]) for u in units}
-    running = sorted(size.values(), reverse=True)[:jobs]
-    share = {u: (max(int(workers * size[u] / sum(running)), 1) if workers > 0 else 0) for u in units}
-    procs: list[tuple[str, subprocess.Popen, Path]] = []
-    pending = list(units)
-    done: dict[str, dict] = {}
+    # only the MPC needs QP workers: share them by envs (the push sweep has attempts x 14)
+    size = {u: (0 if u[1] != "mpc" else args["attempts"] * 14 if u[0] == "pushes" else args["episodes"])
+            for u in units}
+    total = sum(size.values()) or 1
+    share = {u: (max(round(workers * size[u] / total), 1) if workers > 0 and size[u] else 0) for u in units}
+    procs: list[tuple[tuple[str, str], subprocess.Popen, Path]] = []
+    pending = sorted(units, key=lambda u: (u[0] != "pushes", u[1] != "mpc"))
+    done: dict[tuple[str, str], dict] = {}
     while pending or procs:
         while pending and len(procs) < jobs:
             unit = pending.pop(0)
-            d = parts / unit
+            name, ctrl = unit
+            d = parts / f"{name}__{ctrl.replace('+', '_')}"
             if d.exists():
                 shutil.rmtree(d)
-            cmd = [sys.executable, "-m", "kresl_warp.cli.app", "eval", "--controller", args["controller"],
+            cmd = [sys.executable, "-m", "kresl_warp.cli.app", "eval", "--controller", ctrl,
                    "--episodes", str(args["episodes"]), "--attempts", str(args["attempts"]),
                    "--time-per-target", str(args["time_per_target"]), "--kernel", str(args["kernel"]),
                    "--device", args["device"], "--seed", str(args["seed"]), "--workers", str(share[unit]),
                    "--out", str(d)]
-            cmd += ["--pushes", "--push-stride", str(args["push_stride"])] if unit == "pushes" else ["--terrain", unit]
-            if args["agent"] is not None:
+            cmd += ["--pushes", "--push-stride", str(args["push_stride"])] if name == "pushes" else ["--terrain", name]
+            if args["agent"] is not None and ctrl == "kernel+agent":
                 cmd += ["--agent", str(args["agent"])]
-            for item in (args["sets"] or []) if unit != "pushes" else []:
+            for item in (args["sets"] or []) if name != "pushes" else []:
                 cmd += ["--set", item]
             d.mkdir(parents=True, exist_ok=True)
             log = open(d / "log.txt", "w")
             procs.append((unit, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT), d))
-            console.print(f"started {unit}")
+            console.print(f"started {name} {ctrl}")
         time.sleep(1.0)
         for item in list(procs):
             unit, p, d = item
@@ -252,12 +267,27 @@ def _run_parallel(units: list[str], out: Path, jobs: int, workers: int, args: di
             procs.remove(item)
             if p.returncode != 0:
                 tail = (d / "log.txt").read_text().strip().splitlines()[-1:] or ["(no output)"]
-                fail(f"eval of {unit} failed (exit {p.returncode}): {tail[0]}")
+                fail(f"eval of {unit[0]} {unit[1]} failed (exit {p.returncode}): {tail[0]}")
             done[unit] = json.loads((d / "eval.json").read_text())
-            for png in d.glob("*.png"):
-                png.replace(out / png.name)
-            console.print(f"finished {unit}")
-    results = [r for u in units if u != "pushes" for r in done[u]["terrains"]]
-    sweep = done["pushes"]["push_sweep"] if "pushes" in done else None
+            for npz in d.glob("trajectories_*.npz"):
+                done[unit].setdefault("trajectories", {}).update(pr.load_trajectories(npz))
+            console.print(f"finished {unit[0]} {unit[1]}")
+    results: list[dict] = []
+    sweep = None
+    for unit in units:
+        part = done[unit]
+        if unit[0] == "pushes":
+            if sweep is None:
+                sweep = {**part["push_sweep"], "controllers": {}}
+            sweep["controllers"].update(part["push_sweep"]["controllers"])
+            continue
+        r = part["terrains"][0]
+        if not results or results[-1]["terrain"] != unit[0]:
+            results.append({**r, "controllers": {}})
+        for ctrl, c in r["controllers"].items():
+            c["trajectory"] = np.asarray(part.get("trajectories", {}).get(ctrl, np.zeros((0, 0, 2))))
+            results[-1]["controllers"][ctrl] = c
+    for r in results:
+        pr.save_trajectories(r, out / f"trajectories_{r['terrain']}.npz")
     shutil.rmtree(parts, ignore_errors=True)
     return results, sweep

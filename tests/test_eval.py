@@ -220,3 +220,37 @@ def test_eval_writes_tables_and_pictures(tmp_path, monkeypatch):
     assert s["episodes"] == 2 and sum(s["ends"].values()) == 2 and s["ends"]["running"] == 0
     assert "| seesaw | kernel |" in (out / "eval.md").read_text()
     assert (out / "trajectories_seesaw.png").stat().st_size > 10_000
+
+
+def test_eval_jobs_match_one_process(tmp_path, monkeypatch):
+    """``--jobs`` runs every (terrain or push sweep, controller) pair as its own process: the merged
+    tables, trajectories and pictures equal those of the same run in one process."""
+    monkeypatch.chdir(ROOT)
+    common = ["eval", "--terrain", "flat", "--pushes", "--controller", "all", "--episodes", "2", "--attempts", "1",
+              "--time-per-target", "0.5", "--workers", "0", "--push-stride", "5"]
+    serial, parallel = tmp_path / "serial", tmp_path / "parallel"
+    r = runner.invoke(app, common + ["--out", str(serial)])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, common + ["--jobs", "3", "--out", str(parallel)])
+    assert r.exit_code == 0, r.output
+    a, b = (json.loads((d / "eval.json").read_text()) for d in (serial, parallel))
+    assert list(b["terrains"][0]["controllers"]) == ["mpc", "kernel", "kernel+agent"]
+    def same(x, y):
+        assert sorted(x) == sorted(y)
+        for k, v in x.items():
+            if isinstance(v, list) and v and isinstance(v[0], (int, float)):
+                np.testing.assert_allclose(y[k], v, rtol=1e-5, atol=1e-6)
+            else:
+                assert y[k] == v, k
+
+    for name, c in a["terrains"][0]["controllers"].items():
+        same(c["episodes"], b["terrains"][0]["controllers"][name]["episodes"])
+    for name, c in a["push_sweep"]["controllers"].items():
+        same(c, b["push_sweep"]["controllers"][name])
+    from kresl_warp.evaluation.protocol import load_trajectories
+
+    ta, tb = load_trajectories(serial / "trajectories_flat.npz"), load_trajectories(parallel / "trajectories_flat.npz")
+    assert sorted(tb) == sorted(ta) and all(np.allclose(ta[k], tb[k], atol=1e-5) for k in ta)
+    assert (parallel / "trajectories_flat.png").stat().st_size > 10_000
+    assert (parallel / "push_sweep.png").stat().st_size > 10_000
+    assert not (parallel / ".parts").exists()

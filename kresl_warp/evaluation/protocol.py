@@ -299,6 +299,27 @@ def plot_push_sweep(sweep: dict, path: Path) -> None:
     plt.close(fig)
 
 
+def save_trajectories(result: dict, path: Path) -> None:
+    """``trajectories_TERRAIN.npz``: the plan (``starts`` (E, 4), ``targets`` (E, K, 2)) and, per
+    controller, the trunk xy every :data:`TRAJ_EVERY` control steps (``traj_NAME`` (T, E, 2)), for
+    re-plotting and for merging the per-controller runs of ``kresl eval --jobs``."""
+    arrays = {"starts": np.asarray(result["plan"]["starts"]), "targets": np.asarray(result["plan"]["targets"])}
+    arrays.update({f"traj_{n}": np.asarray(c["trajectory"], dtype=np.float32) for n, c in result["controllers"].items()})
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp.npz")
+    try:
+        np.savez_compressed(tmp, **arrays)
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def load_trajectories(path: Path) -> dict[str, np.ndarray]:
+    """Controller -> trunk xy (T, E, 2) from a :func:`save_trajectories` file."""
+    with np.load(path, allow_pickle=False) as z:
+        return {k[len("traj_"):]: z[k] for k in z.files if k.startswith("traj_")}
+
+
 def write_json(path: Path, obj) -> None:
     from kresl_warp.config import atomic_write_text
 
