@@ -9,6 +9,10 @@
 #   bgcollect           starts (setsid, in the background) the 500-target trot and ext collections, 7 workers each
 #   trainbench          training throughput (sim + PPO) at 16384 and 4096 envs, nothing else running
 #   train               `kresl train --preset fast` at 4096 envs for TRAIN_MINUTES (default 4)
+#   trainpaper          `kresl train --preset paper` for TRAIN_MINUTES at PAPER_ENVS (default 2048), for the
+#                       learning-curve comparison with the fast preset
+#   train2gpu           (2-GPU machine) `kresl train --gpus 2` and a 1-GPU run at the same per-GPU env
+#                       count (TB_ENVS, default 4096), 2 min each: the multi-GPU scaling factor
 #   fits                waits for the collections, starts (background) fit-kernel base/ind/ext on the new data
 #   eval                the full protocol: every terrain x controller plus the push sweep, with the new agent
 #                       (EVAL_JOBS processes, one per terrain-or-sweep x controller pair; EVAL_TIMEOUT s)
@@ -81,6 +85,21 @@ for stage in "$@"; do
       tar czf "$OUT/train4k.tgz" -C /tmp/train4k agent.pt metrics.csv learning_curve.png train.json command.txt \
         policy.onnx
       tail -n 3 /tmp/collect_none.log /tmp/collect_ext.log 2>/dev/null ;;
+    trainpaper)
+      log trainpaper
+      timeout -s INT -k 40 ${TRAIN_TIMEOUT:-420} kresl train --kernel kresl_warp/pretrained/kernel_base.pt --preset paper \
+        --envs ${PAPER_ENVS:-2048} --steps 200M --minutes ${TRAIN_MINUTES:-3} --device cuda:0 --seed 0 \
+        --push-stride ${PUSH_STRIDE:-5} --out /tmp/trainpaper 2>&1 | grep -E "^it|preset|done" | awk 'NR%10==1' | tail -30 \
+        | tee "$OUT/trainpaper.txt"
+      tar czf "$OUT/trainpaper.tgz" -C /tmp/trainpaper metrics.csv learning_curve.png train.json command.txt ;;
+    train2gpu)
+      for g in 2 1; do
+        log train-gpus $g
+        timeout -s INT -k 40 240 kresl train --kernel kresl_warp/pretrained/kernel_base.pt --gpus $g --envs ${TB_ENVS:-4096} \
+          --steps 200M --minutes 2 --device cuda:0 --seed 0 --push-stride ${PUSH_STRIDE:-5} --out /tmp/tg$g 2>&1 \
+          | grep -E "^it|preset|done" | tail -4 | tee "$OUT/train_gpus$g.txt"
+        cp /tmp/tg$g/metrics.csv "$OUT/train_gpus${g}_metrics.csv" 2>/dev/null
+      done ;;
     fits)
       # in the background: wait for each collection, then fit on it (base and ind on trot, ext on ext)
       log fits
