@@ -80,3 +80,6 @@ def _run(variant, data, out, epochs, seed, seeds, tune, study, device) -> None:
         f"kernel-{variant}: best val L1 {s['mean']:.3e}{spread} m over {seeds} seed(s) "
         f"(paper {s['paper_val_l1']:.1e}); {s['samples_per_s']:,.0f} samples/s -> {out / 'kernel.pt'}"
     )
+    parts = s["best_val_l1_by_part"]
+    typer.echo("  val L1 by foot axis [mm]: " + "; ".join(
+        f"{name} x {p['x'] * 1e3:.2f} y {p['y'] * 1e3:.2f} z {p['z'] * 1e3:.2f}" for name, p in parts.items()))

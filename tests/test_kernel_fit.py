@@ -316,6 +316,14 @@ def test_fit_loss_falls_and_writes_outputs(dataset_dir, tmp_path):
     with torch.no_grad():
         pred = k(c["v_cmd"], c["yaw_cmd"], c["phase_norm"])
     assert float((pred - c["feet"]).abs().mean()) == pytest.approx(r.best_val_l1, rel=1e-4)
+    # ... and its breakdown by axis for stance and swing feet
+    err = (pred - c["feet"]).abs().reshape(-1, 4, 3)
+    swing = c["phase_norm"] >= 1.0
+    for name, mask in (("stance", ~swing), ("swing", swing)):
+        part = m["val_l1_by_part"][name]
+        assert part["feet"] == int(mask.sum())
+        for a, axis in enumerate("xyz"):
+            assert part[axis] == pytest.approx(float(err[..., a][mask].mean()), rel=1e-4)
 
 
 def test_diverged_fit_is_refused(dataset_dir, tmp_path):
@@ -331,6 +339,8 @@ def test_other_variants_fit(ext_dataset_dir, variant):
     r = kfit.fit(kfit.FitConfig(variant=variant, epochs=20), ds, None)
     assert r.best_val_l1 < 0.5 * r.metrics["val_l1_initial"]
     assert r.metrics["train_rows"] == (4 if variant == "ind" else 1) * r.metrics["train_samples"]
+    parts = r.metrics["val_l1_by_part"]
+    assert parts["stance"]["feet"] + parts["swing"]["feet"] == 4 * r.metrics["val_samples"]
 
 
 def test_fit_seeds_summary(dataset_dir, tmp_path):
@@ -433,7 +443,7 @@ def test_cli_fits_and_reports(dataset_dir, tmp_path):
         app, ["fit-kernel", "--variant", "ind", "--data", str(dataset_dir), "--out", str(out), "--epochs", "2"]
     )
     assert r.exit_code == 0, r.output
-    assert "kernel-ind: best val L1" in r.output
+    assert "kernel-ind: best val L1" in r.output and "val L1 by foot axis [mm]: stance x" in r.output
     assert load_kernel(out / "kernel.pt").variant == "ind"
     s = json.loads((out / "summary.json").read_text())
     assert s["variant"] == "ind" and s["mean"] > 0

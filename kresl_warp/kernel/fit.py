@@ -8,7 +8,8 @@ Outputs of one fit in ``out/``::
 
     kernel.pt         best-validation checkpoint (``model.load_kernel``)
     fit_config.json   the FitConfig (``kresl_warp.config.load_config(FitConfig, ...)``)
-    metrics.json      train / val L1 per epoch [m], best val L1, split sizes, throughput
+    metrics.json      train / val L1 per epoch [m], best val L1 (and, for the best weights, by foot
+                      axis for stance and swing feet: ``val_l1_by_part``), split sizes, throughput
     loss_curve.png    train and val L1 per epoch (log scale), paper value dashed
     tb/               tensorboard scalars (train/l1, val/l1, lr)
     summary.json      best val L1 over seeds: values, mean, std (ddof 1), best seed
@@ -143,6 +144,30 @@ def _evaluate(model: KernelMLP, xn: torch.Tensor, yn: torch.Tensor, chunk: int) 
     return float(total) / (xn.shape[0] * yn.shape[1])
 
 
+def _breakdown(model: KernelMLP, xn: torch.Tensor, yn: torch.Tensor, swing: torch.Tensor, chunk: int) -> dict:
+    """Validation L1 [m] by foot axis, separately for stance and swing feet: where the error lives.
+    ``swing``: (rows, legs per row) bool, legs per row = 4 for base/ext (outputs leg-major xyz), 1
+    for ind. Returns ``{"stance" | "swing": {"x", "y", "z", "feet"}}``."""
+    was_training = model.training
+    model.eval()
+    sums = torch.zeros((2, 3), dtype=torch.float64, device=xn.device)
+    counts = torch.zeros(2, dtype=torch.float64, device=xn.device)
+    with torch.no_grad():
+        for i in range(0, xn.shape[0], chunk):
+            err = ((model.net(xn[i : i + chunk]) - yn[i : i + chunk]).abs() * model.out_std).reshape(-1, 3).double()
+            m = swing[i : i + chunk].reshape(-1)
+            sums[0] += err[~m].sum(dim=0)
+            sums[1] += err[m].sum(dim=0)
+            counts[0] += (~m).sum()
+            counts[1] += m.sum()
+    model.train(was_training)
+    out = {}
+    for k, name in enumerate(("stance", "swing")):
+        x, y, z = (sums[k] / counts[k].clamp(min=1.0)).tolist()
+        out[name] = {"x": x, "y": y, "z": z, "feet": int(counts[k])}
+    return out
+
+
 class _Reporter:
     """Progress of one fit: a rich bar on a terminal, one line per epoch otherwise, or nothing."""
 
@@ -260,6 +285,8 @@ def _fit(cfg: FitConfig, dev: torch.device, data: KernelDataset, out, progress: 
         c = torch_columns(data, idx)
         x = kernel_features(cfg.variant, c["v_cmd"], c["yaw_cmd"], c["phase_norm"], c["step_height"], c["ride_height"])
         rows[split] = (x, feet_to_rows(cfg.variant, c["feet"]))
+        if split == "val":
+            swing_va = (c["phase_norm"] >= 1.0).reshape(-1, 1 if cfg.variant == "ind" else 4).to(dev)
     model.set_normalization(*rows["train"])
     model.to(dev)
     xn_tr, yn_tr = (model.normalize_inputs(rows["train"][0].to(dev)), model.normalize_labels(rows["train"][1].to(dev)))
@@ -376,6 +403,7 @@ def _fit(cfg: FitConfig, dev: torch.device, data: KernelDataset, out, progress: 
     model.load_state_dict(best_state)
     model.meta = {**meta, "best_val_l1": metrics["best_val_l1"], "best_epoch": metrics["best_epoch"]}
     model.eval()
+    metrics["val_l1_by_part"] = _breakdown(model, xn_va, yn_va, swing_va, cfg.eval_batch)
     metrics["complete"] = True
     metrics["wall_s"] = time.perf_counter() - wall0
     if out is not None:
@@ -428,6 +456,7 @@ def fit_seeds(
         "num_targets": cfg.num_targets,
         **{k: m0[k] for k in ("train_samples", "val_samples", "train_segments", "val_segments")},
         "samples_per_s": float(np.mean([r.metrics["samples_per_s"] for r in results])),
+        "best_val_l1_by_part": results[best].metrics["val_l1_by_part"],
         "kernel": "kernel.pt",
     }
     if out is not None:
