@@ -289,7 +289,7 @@ def plot_push_sweep(sweep: dict, path: Path) -> None:
             ax.plot(f, vals, "--", alpha=0.6, label=f"paper {name}")
     stride = int(sweep.get("substep_stride", 1))
     how = "continuous" if stride == 1 else f"acting in 1 of every {stride} physics substeps"
-    ax.set_xlabel(f"push force [N] ({sweep.get('duration', 0.3):g} s, {how}; random direction and trunk point)")
+    ax.set_xlabel(f"push force [N]\n({sweep.get('duration', 0.3):g} s, {how}; random direction and trunk point)")
     ax.set_ylabel("success (target reached)")
     ax.set_ylim(-0.05, 1.05)
     ax.grid(alpha=0.3)
