@@ -41,8 +41,8 @@ def ship_kernel(fit_dir: str | Path, variant: str, command: str) -> Path:
     dst = kernel_path(variant)
     shutil.copyfile(fit_dir / "kernel.pt", dst)
     keep = {k: metrics[k] for k in ("best_val_l1", "best_epoch", "epochs", "val_l1_initial", "paper_val_l1",
-                                    "train_samples", "val_samples", "train_segments", "val_segments", "wall_s",
-                                    "device") if k in metrics}
+                                    "val_l1_by_part", "train_samples", "val_samples", "train_segments",
+                                    "val_segments", "wall_s", "device") if k in metrics}
     info = {"variant": variant, "command": command, "commit": commit, "data": data_meta, "metrics": keep}
     dst.with_suffix(".json").write_text(json.dumps(info, indent=2) + "\n")
     return dst
