@@ -161,7 +161,8 @@ def push_plan(forces, attempts: int, seed: int, distance: float = 3.0) -> tuple[
 
 
 def push_sweep(controllers: list[str], *, attempts: int, device: str, seed: int, kernel, policy,
-               forces=PUSH_FORCES, push_time: float = 2.0, duration: float = 0.3, time_per_target: float = TIME_PER_TARGET,
+               forces=PUSH_FORCES, push_time: float = 2.0, duration: float = 0.3,
+               time_per_target: float = TIME_PER_TARGET,
                workers: int = 0, progress: Progress | None = None, substep_stride: int = 1) -> dict:
     """Push-recovery success per force and controller (see the module docstring)."""
     plan, force, point = push_plan(forces, attempts, seed)
@@ -304,7 +305,8 @@ def save_trajectories(result: dict, path: Path) -> None:
     controller, the trunk xy every :data:`TRAJ_EVERY` control steps (``traj_NAME`` (T, E, 2)), for
     re-plotting and for merging the per-controller runs of ``kresl eval --jobs``."""
     arrays = {"starts": np.asarray(result["plan"]["starts"]), "targets": np.asarray(result["plan"]["targets"])}
-    arrays.update({f"traj_{n}": np.asarray(c["trajectory"], dtype=np.float32) for n, c in result["controllers"].items()})
+    for n, c in result["controllers"].items():
+        arrays[f"traj_{n}"] = np.asarray(c["trajectory"], dtype=np.float32)
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp.npz")
     try:
