@@ -199,14 +199,16 @@ def from_dict(cls: type[T], data: dict) -> T:
     return cls(**kwargs)
 
 
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    """Write ``text`` to ``path`` through a temp file in the same folder, then rename."""
+def atomic_write_via(path: str | os.PathLike, write) -> None:
+    """Let ``write(tmp)`` produce the file through a temp path beside ``path`` (same suffix, so
+    writers that go by the extension work), make it readable by all, then rename it onto
+    ``path``: a crash or an error never leaves a half-written file or destroys the old one."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=f".tmp{path.suffix}")
+    os.close(fd)
     try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
+        write(tmp)
         os.chmod(tmp, 0o644)  # mkstemp makes it private; results are for everyone to read
         os.replace(tmp, path)
     except BaseException:
@@ -215,15 +217,14 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
         raise
 
 
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` to ``path`` atomically (:func:`atomic_write_via`)."""
+    atomic_write_via(path, lambda tmp: Path(tmp).write_text(text))
+
+
 def save_png(plot, path: str | os.PathLike, *args) -> None:
     """``plot(*args, tmp)`` into a temp file beside ``path``, then rename: no half-written PNG."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    try:
-        plot(*args, tmp)
-        tmp.replace(path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    atomic_write_via(path, lambda tmp: plot(*args, Path(tmp)))
 
 
 def save_config(cfg: Any, path: str | os.PathLike) -> None:

@@ -48,7 +48,6 @@ import json
 import math
 import os
 import signal
-import tempfile
 import threading
 import time
 from collections.abc import Callable
@@ -60,7 +59,7 @@ import numpy as np
 import torch
 
 from kresl_warp.cli.common import BadInput
-from kresl_warp.config import SimConfig, atomic_write_text, from_dict, to_dict
+from kresl_warp.config import SimConfig, atomic_write_text, atomic_write_via, from_dict, to_dict
 from kresl_warp.envs.config import ResidualEnvConfig
 
 PRESETS = ("paper", "fast")
@@ -287,30 +286,7 @@ def check_run_dir(out: Path, resume: bool) -> None:
 
 
 def _atomic_torch_save(obj, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save(obj, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def _atomic_via(path: Path, write: Callable[[str], None]) -> None:
-    """Let ``write(tmp_path)`` produce a file, then rename it onto ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write_via(path, lambda tmp: torch.save(obj, tmp))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -410,8 +386,8 @@ def export_policy(actor, out_dir: Path) -> tuple[Path, Path]:
                 torch.onnx.export(onnx_model, (torch.zeros(1, OBS_DIM),), tmp, dynamo=True, **kw)
 
     onnx_path, jit_path = out_dir / "policy.onnx", out_dir / "policy.pt"
-    _atomic_via(onnx_path, write_onnx)
-    _atomic_via(jit_path, lambda tmp: jit_model.save(tmp))
+    atomic_write_via(onnx_path, write_onnx)
+    atomic_write_via(jit_path, lambda tmp: jit_model.save(tmp))
     return onnx_path, jit_path
 
 
@@ -458,7 +434,7 @@ def plot_learning_curve(metrics_csv: Path, png: Path) -> None:
         ax.set_xlabel("environment steps [M]")
     fig.suptitle(f"kresl train: {png.parent.name}")
     fig.tight_layout()
-    _atomic_via(png, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    atomic_write_via(png, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)
 
 

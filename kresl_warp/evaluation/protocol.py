@@ -18,7 +18,7 @@ from typing import Callable
 import numpy as np
 import warp as wp
 
-from kresl_warp.config import save_png  # noqa: F401  (re-exported for the CLI)
+from kresl_warp.config import atomic_write_via, save_png  # noqa: F401  (save_png re-exported for the CLI)
 from kresl_warp.evaluation.plan import TIME_PER_TARGET, EvalPlan, protocol_plan
 from kresl_warp.evaluation.runners import make_runner
 from kresl_warp.evaluation.tracker import END_NAMES, RUNNING, EpisodeTracker
@@ -307,13 +307,7 @@ def save_trajectories(result: dict, path: Path) -> None:
     arrays = {"starts": np.asarray(result["plan"]["starts"]), "targets": np.asarray(result["plan"]["targets"])}
     for n, c in result["controllers"].items():
         arrays[f"traj_{n}"] = np.asarray(c["trajectory"], dtype=np.float32)
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp.npz")
-    try:
-        np.savez_compressed(tmp, **arrays)
-        tmp.replace(path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    atomic_write_via(path, lambda tmp: np.savez_compressed(tmp, **arrays))
 
 
 def load_trajectories(path: Path) -> dict[str, np.ndarray]:

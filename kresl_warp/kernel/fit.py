@@ -131,16 +131,24 @@ class FitResult:
     """The content of metrics.json."""
 
 
-def _evaluate(model: KernelMLP, xn: torch.Tensor, yn: torch.Tensor, chunk: int) -> float:
-    """Mean absolute error in label units [m] of normalised rows ``xn`` against ``yn``."""
+def _errors(model: KernelMLP, xn: torch.Tensor, yn: torch.Tensor, chunk: int):
+    """Absolute errors in label units [m] of normalised rows ``xn`` against ``yn``, ``chunk`` rows
+    at a time, with the model in eval mode and no gradients: yields ``(first row, errors)``."""
     was_training = model.training
     model.eval()
+    try:
+        with torch.no_grad():
+            for i in range(0, xn.shape[0], chunk):
+                yield i, ((model.net(xn[i : i + chunk]) - yn[i : i + chunk]).abs() * model.out_std).double()
+    finally:
+        model.train(was_training)
+
+
+def _evaluate(model: KernelMLP, xn: torch.Tensor, yn: torch.Tensor, chunk: int) -> float:
+    """Mean absolute error in label units [m] of normalised rows ``xn`` against ``yn``."""
     total = torch.zeros((), dtype=torch.float64, device=xn.device)
-    with torch.no_grad():
-        for i in range(0, xn.shape[0], chunk):
-            err = (model.net(xn[i : i + chunk]) - yn[i : i + chunk]).abs() * model.out_std
-            total += err.sum(dtype=torch.float64)
-    model.train(was_training)
+    for _, err in _errors(model, xn, yn, chunk):
+        total += err.sum()
     return float(total) / (xn.shape[0] * yn.shape[1])
 
 
@@ -148,19 +156,14 @@ def _breakdown(model: KernelMLP, xn: torch.Tensor, yn: torch.Tensor, swing: torc
     """Validation L1 [m] by foot axis, separately for stance and swing feet: where the error lives.
     ``swing``: (rows, legs per row) bool, legs per row = 4 for base/ext (outputs leg-major xyz), 1
     for ind. Returns ``{"stance" | "swing": {"x", "y", "z", "feet"}}``."""
-    was_training = model.training
-    model.eval()
     sums = torch.zeros((2, 3), dtype=torch.float64, device=xn.device)
     counts = torch.zeros(2, dtype=torch.float64, device=xn.device)
-    with torch.no_grad():
-        for i in range(0, xn.shape[0], chunk):
-            err = ((model.net(xn[i : i + chunk]) - yn[i : i + chunk]).abs() * model.out_std).reshape(-1, 3).double()
-            m = swing[i : i + chunk].reshape(-1)
-            sums[0] += err[~m].sum(dim=0)
-            sums[1] += err[m].sum(dim=0)
-            counts[0] += (~m).sum()
-            counts[1] += m.sum()
-    model.train(was_training)
+    for i, err in _errors(model, xn, yn, chunk):
+        err = err.reshape(-1, 3)
+        m = swing[i : i + chunk].reshape(-1)
+        for k, mask in enumerate((~m, m)):
+            sums[k] += err[mask].sum(dim=0)
+            counts[k] += mask.sum()
     out = {}
     for k, name in enumerate(("stance", "swing")):
         x, y, z = (sums[k] / counts[k].clamp(min=1.0)).tolist()
