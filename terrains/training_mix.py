@@ -4,8 +4,10 @@ All worlds share one static heightfield (world -1), so giving an env a new terra
 matter of where its robot is reset: :meth:`TrainingMix.tile_origins` draws a tile per env (bumps
 with probability ``bumps_fraction``, else Perlin) and returns its centre, with no rebuild and no
 Python loop over envs. Bump cells and the Perlin lattice are laid out over the whole ground and
-each tile shows the kind it was dealt, so tiles of one kind join seamlessly; where a bumps tile
-meets a Perlin tile there is a step of at most a few centimetres. Keep targets inside the tile
+each tile shows the kind it was dealt. Each bumps tile draws its own perturbation range
+r ~ U[3, 4.5] cm (cells U[0, r]), as the paper draws one per episode. Perlin tiles fade to the
+ground level (0) over ``edge_blend`` metres inside their border, so where tiles meet there is a
+step of at most one bump (<= 4.5 cm), never a Perlin hill's flank. Keep targets inside the tile
 (``tile_size / 2`` from the centre) to stay on one kind of terrain.
 """
 
@@ -26,7 +28,7 @@ BUMPS, PERLIN = 0, 1
 
 @dataclass
 class TrainingMixParams:
-    """Training ground (SPEC: 75% height-field bumps in [3, 4.5] cm, 25% Perlin)."""
+    """Training ground (SPEC: 75% height-field bumps, perturbation range in [3, 4.5] cm, 25% Perlin)."""
 
     tiles_x: int = 8
     """Tiles along x."""
@@ -40,10 +42,10 @@ class TrainingMixParams:
     """Heightfield grid spacing [m]."""
     seed: int = 0
     """Random seed of the tile layout, bump cells and Perlin lattice."""
-    bump_height_min: float = BumpsParams.height_min
-    """Lowest bump cell height [m]."""
-    bump_height_max: float = BumpsParams.height_max
-    """Highest bump cell height [m]."""
+    bump_perturbation_min: float = BumpsParams.perturbation_min
+    """Lower bound of a bumps tile's perturbation range [m]."""
+    bump_perturbation_max: float = BumpsParams.perturbation_max
+    """Upper bound of a bumps tile's perturbation range [m]."""
     bump_cell_size: float = BumpsParams.cell_size
     """Side of a bump cell [m]."""
     perlin_amplitude: float = PerlinParams.amplitude
@@ -54,6 +56,8 @@ class TrainingMixParams:
     """Perlin octaves."""
     perlin_persistence: float = PerlinParams.persistence
     """Perlin weight ratio of successive octaves."""
+    edge_blend: float = 1.5
+    """Width of the band inside a Perlin tile's border over which it fades to 0 [m]."""
 
 
 class TrainingMix(HeightfieldTerrain):
@@ -64,8 +68,8 @@ class TrainingMix(HeightfieldTerrain):
     def _bumps(self) -> BumpsParams:
         p = self.params
         return BumpsParams(
-            height_min=p.bump_height_min,
-            height_max=p.bump_height_max,
+            perturbation_min=p.bump_perturbation_min,
+            perturbation_max=p.bump_perturbation_max,
             cell_size=p.bump_cell_size,
             resolution=p.resolution,
             size_x=p.tiles_x * p.tile_size,
@@ -90,6 +94,7 @@ class TrainingMix(HeightfieldTerrain):
         p = self.params
         require_positive(p, "tiles_x", "tiles_y", "tile_size")
         require_range(p, "bumps_fraction", 0.0, 1.0)
+        require_range(p, "edge_blend", 0.0, 0.5 * p.tile_size)
         if p.tiles_x * p.tiles_y > 4096:
             raise BadInput(f"tiles_x * tiles_y must be <= 4096, got {p.tiles_x * p.tiles_y}")
         validate_bumps(self._bumps())
@@ -157,14 +162,37 @@ class TrainingMix(HeightfieldTerrain):
         hx, hy = 0.5 * b.size_x, 0.5 * b.size_y
 
         def fn(gx, gy):
-            bump_rng = np.random.default_rng([p.seed, 2])
-            zb = bump_heights(gx, gy, cell_size=b.cell_size, lo=b.height_min, hi=b.height_max, rng=bump_rng)
-            zp = perlin_heights(gx, gy, q, np.random.default_rng([p.seed, 3]))
             # grid points on a tile border belong to the tile on their +x / +y side
-            kind = self.tile_kinds[self.tile_of(np.column_stack([gx.ravel(), gy.ravel()]))].reshape(gx.shape)
-            return np.where(kind == BUMPS, zb, zp)
+            tile = self.tile_of(np.column_stack([gx.ravel(), gy.ravel()])).reshape(gx.shape)
+            top = self.bump_ranges[tile]
+            zb = bump_heights(gx, gy, cell_size=b.cell_size, top=top, rng=np.random.default_rng([p.seed, 2]))
+            zp = perlin_heights(gx, gy, q, np.random.default_rng([p.seed, 3])) * self._edge_fade(gx, gy)
+            return np.where(self.tile_kinds[tile] == BUMPS, zb, zp)
 
         return HeightGrid.from_function(fn, -hx, hx, -hy, hy, p.resolution)
+
+    @property
+    def bump_ranges(self) -> np.ndarray:
+        """Perturbation range r [m] of each tile's bumps, U[bump_perturbation_min, _max] (drawn for
+        every tile; only bumps tiles use it). Shape: (tiles_y * tiles_x,)."""
+        p = self.params
+        rng = np.random.default_rng([p.seed, 4])
+        return rng.uniform(p.bump_perturbation_min, p.bump_perturbation_max, size=p.tiles_x * p.tiles_y)
+
+    def _edge_fade(self, gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
+        """1 inside a tile, falling smoothly (smoothstep) to 0 at its border over ``edge_blend``."""
+        p = self.params
+        if p.edge_blend <= 0.0:
+            return np.ones_like(gx)
+        half = 0.5 * p.tile_size
+
+        def border_distance(v: np.ndarray, n: int) -> np.ndarray:
+            local = np.mod(v + half * n, p.tile_size)  # position inside its tile, [0, tile_size)
+            return np.minimum(local, p.tile_size - local)
+
+        d = np.minimum(border_distance(gx, p.tiles_x), border_distance(gy, p.tiles_y))
+        t = np.clip(d / p.edge_blend, 0.0, 1.0)
+        return t * t * (3.0 - 2.0 * t)
 
     def spawn_points(self) -> np.ndarray:
         kinds = self.tile_kinds

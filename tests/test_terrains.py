@@ -138,11 +138,16 @@ def test_bumps_span_from_export(tmp_path):
     mesh = _export(tmp_path, "bumps", ".glb")
     top = _upward_faces(mesh)
     z = mesh.vertices[np.unique(mesh.faces[top]), 2]
-    assert z.min() >= 0.030 - 1e-4 and z.max() <= 0.045 + 1e-4
-    assert z.min() <= 0.0305 and z.max() >= 0.0445  # the whole span is used
-    # cells: uniform heights spread over the span, not clustered
     t = make_terrain("bumps")
-    assert np.std(t.grid.z) == pytest.approx(0.015 / math.sqrt(12.0), rel=0.1)
+    r = t.perturbation_range  # the course's range, in the paper's [3, 4.5] cm
+    assert 0.03 <= r <= 0.045
+    assert z.min() >= -1e-4 and z.max() <= r + 1e-4
+    assert z.min() <= 0.0005 and z.max() >= r - 0.0005  # the whole span [0, r] is used
+    # cells: uniform heights spread over the span, not clustered
+    assert np.std(t.grid.z) == pytest.approx(r / math.sqrt(12.0), rel=0.1)
+    # another seed, another range
+    ranges = {round(make_terrain("bumps", {"seed": str(k)}).perturbation_range, 6) for k in range(5)}
+    assert len(ranges) == 5 and min(ranges) >= 0.03 and max(ranges) <= 0.045
 
 
 def test_seesaw_plank_at_its_6_degree_stop_in_export(tmp_path):
@@ -303,7 +308,9 @@ def test_moving_parts_stop_at_their_limit(name, torque, stop):
 def test_training_mix_tiles():
     import newton
 
-    mix = make_terrain("training_mix", {"tiles_x": "4", "tiles_y": "4", "tile_size": "2"})
+    mix = make_terrain(
+        "training_mix", {"tiles_x": "4", "tiles_y": "4", "tile_size": "2", "edge_blend": "0.5"}
+    )
     kinds = mix.tile_kinds
     assert (kinds == BUMPS).sum() == 12 and (kinds == PERLIN).sum() == 4
     rng = np.random.default_rng(0)
@@ -313,14 +320,25 @@ def test_training_mix_tiles():
     assert origins.shape == (64, 3)
     np.testing.assert_allclose(origins[:, 2], mix.height_at(origins[:, :2]))
     assert np.all(mix.tile_of(origins[:, :2]) == mix.tile_of(origins[:, :2] + 0.9))  # centres
-    # each tile shows its kind: bumps in [3, 4.5] cm, Perlin in [0, amplitude]
+    # each tile shows its kind: bumps in [0, r] with the tile's own r in [3, 4.5] cm, Perlin in
+    # [0, amplitude]
     g = mix.grid
     gx, gy = np.meshgrid(g.x0 + g.dx * np.arange(g.ncol), g.y0 + g.dx * np.arange(g.nrow))
     tile = mix.tile_of(np.column_stack([gx.ravel(), gy.ravel()]))
-    zb = g.z.ravel()[kinds[tile] == BUMPS]
-    zp = g.z.ravel()[kinds[tile] == PERLIN]
-    assert zb.min() >= 0.03 - 1e-9 and zb.max() <= 0.045 + 1e-9
+    z = g.z.ravel()
+    ranges = mix.bump_ranges
+    assert ranges.min() >= 0.03 and ranges.max() <= 0.045 and np.ptp(ranges) > 0.005
+    for t in np.flatnonzero(kinds == BUMPS):
+        zt = z[tile == t]
+        assert zt.min() >= 0.0 and zt.max() <= ranges[t] + 1e-9 and zt.max() >= 0.9 * ranges[t]
+    zp = z[kinds[tile] == PERLIN]
     assert zp.min() >= 0.0 and zp.max() <= mix.params.perlin_amplitude + 1e-9
+    assert zp.max() >= 0.5 * mix.params.perlin_amplitude
+    # no wall where tiles meet: neighbouring grid points differ by at most one bump, and a Perlin
+    # tile's border row lies at the ground level
+    assert max(np.abs(np.diff(g.z, axis=0)).max(), np.abs(np.diff(g.z, axis=1)).max()) <= 0.045 + 1e-9
+    border = np.isclose(np.mod(gx.ravel() + 4.0, 2.0), 0.0) & (kinds[tile] == PERLIN)
+    assert border.any() and np.abs(z[border]).max() < 1e-9
     # one global heightfield + the backstop plane, shared by all worlds
     b = newton.ModelBuilder()
     mix.add_static(b)
