@@ -87,11 +87,15 @@ for stage in "$@"; do
       tail -n 3 /tmp/collect_none.log /tmp/collect_ext.log 2>/dev/null ;;
     trainpaper)
       log trainpaper
-      timeout -s INT -k 40 ${TRAIN_TIMEOUT:-420} kresl train --kernel kresl_warp/pretrained/kernel_base.pt --preset paper \
-        --envs ${PAPER_ENVS:-2048} --steps 200M --minutes ${TRAIN_MINUTES:-3} --device cuda:0 --seed 0 \
-        --push-stride ${PUSH_STRIDE:-5} --out /tmp/trainpaper 2>&1 | grep -E "^it|preset|done" | awk 'NR%10==1' | tail -30 \
-        | tee "$OUT/trainpaper.txt"
-      tar czf "$OUT/trainpaper.tgz" -C /tmp/trainpaper metrics.csv learning_curve.png train.json command.txt ;;
+      # PAPER_BG=1: in the background, beside a following `train` stage on the same GPU
+      paper() {
+        timeout -s INT -k 40 ${TRAIN_TIMEOUT:-420} kresl train --kernel kresl_warp/pretrained/kernel_base.pt --preset paper \
+          --envs ${PAPER_ENVS:-2048} --steps 200M --minutes ${PAPER_MINUTES:-${TRAIN_MINUTES:-3}} --device cuda:0 --seed 0 \
+          --push-stride ${PUSH_STRIDE:-5} --out /tmp/trainpaper 2>&1 | grep -E "^it|preset|done" | awk 'NR%10==1' | tail -30 \
+          > "$OUT/trainpaper.txt"
+        tar czf "$OUT/trainpaper.tgz" -C /tmp/trainpaper metrics.csv learning_curve.png train.json command.txt
+      }
+      if [ "${PAPER_BG:-0}" = 1 ]; then paper & sleep 20; else paper; cat "$OUT/trainpaper.txt"; fi ;;
     train2gpu)
       for g in 2 1; do
         log train-gpus $g
