@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -179,18 +178,9 @@ def save_dataset(path: str | os.PathLike, arrays: dict[str, np.ndarray], meta: d
         "envs": int(np.unique(data["env"]).shape[0]),
     }
     text = json.dumps(meta, indent=2) + "\n"
-    folder.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{DATASET_NPZ}.", suffix=".tmp.npz")
-    os.close(fd)
-    try:
-        np.savez_compressed(tmp, **data)
-        os.replace(tmp, folder / DATASET_NPZ)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    from kresl_warp.config import atomic_write_text
+    from kresl_warp.config import atomic_write_text, atomic_write_via
 
+    atomic_write_via(folder / DATASET_NPZ, lambda tmp: np.savez_compressed(tmp, **data))
     atomic_write_text(folder / DATASET_JSON, text)
     return folder
 

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -278,16 +277,9 @@ def save_kernel(model: KernelMLP, path: str | os.PathLike, meta: dict | None = N
         "state_dict": {k: v.detach().to("cpu").clone() for k, v in model.state_dict().items()},
         "meta": meta,
     }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(payload, f)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    from kresl_warp.config import atomic_write_via
+
+    atomic_write_via(path, lambda tmp: torch.save(payload, tmp))
 
 
 def _one_line(exc: BaseException, limit: int = 120) -> str:

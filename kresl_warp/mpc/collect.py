@@ -16,16 +16,14 @@ Runs: ``kresl collect --targets 500 --envs 16 --out data/trot``
 from __future__ import annotations
 
 import json
-import os
 import subprocess
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from kresl_warp.config import SimConfig, atomic_write_text, to_dict
+from kresl_warp.config import SimConfig, atomic_write_text, atomic_write_via, to_dict
 from kresl_warp.mpc import swing as sw
 from kresl_warp.mpc.expert import DEFAULT_RIDE_HEIGHT, DEFAULT_STEP_HEIGHT, MPCExpert
 
@@ -185,15 +183,7 @@ def collect(cfg: CollectConfig, progress=None) -> tuple[dict[str, np.ndarray], C
 
 def write_dataset(out: Path, data: dict[str, np.ndarray], stats: CollectStats, cfg: CollectConfig) -> None:
     """Write ``dataset.npz`` + ``dataset.json`` into ``out`` atomically (temp file, then rename)."""
-    out.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out, prefix=".dataset.", suffix=".npz")
-    os.close(fd)
-    try:
-        np.savez_compressed(tmp, **data)
-        os.replace(tmp, out / "dataset.npz")
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    atomic_write_via(out / "dataset.npz", lambda tmp: np.savez_compressed(tmp, **data))
     meta = {
         "config": to_dict(cfg),
         "commit": _git_commit(),
