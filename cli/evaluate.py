@@ -213,6 +213,50 @@ def _print_table(title: str, header: list[str], rows: list[list[str]], left: int
     Console(width=max(Console().width, 130)).print(table)
 
 
+def part_dir(out: Path, unit: tuple[str, str]) -> Path:
+    """Where ``--jobs`` runs ``unit``, a (terrain or "pushes", controller) pair."""
+    return out / ".parts" / f"{unit[0]}__{unit[1].replace('+', '_')}"
+
+
+def unit_command(unit: tuple[str, str], args: dict, d: Path) -> list[str]:
+    """The ``kresl eval`` arguments (without ``--workers``) that run ``unit`` into ``d``."""
+    name, ctrl = unit
+    cmd = ["eval", "--controller", ctrl, "--episodes", str(args["episodes"]), "--attempts", str(args["attempts"]),
+           "--time-per-target", str(args["time_per_target"]), "--kernel", str(args["kernel"]),
+           "--device", args["device"], "--seed", str(args["seed"]), "--out", str(d)]
+    cmd += ["--pushes", "--push-stride", str(args["push_stride"])] if name == "pushes" else ["--terrain", name]
+    if args["agent"] is not None and ctrl == "kernel+agent":
+        cmd += ["--agent", str(args["agent"])]
+    for item in (args["sets"] or []) if name != "pushes" else []:
+        cmd += ["--set", item]
+    return cmd
+
+
+def _fingerprint(path) -> str:
+    """sha256 of a weights file, or of a run folder's files (names and bytes)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    p = Path(path)
+    for f in sorted(p.rglob("*")) if p.is_dir() else [p]:
+        if f.is_file():
+            h.update(str(f.relative_to(p) if p.is_dir() else f.name).encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+def unit_stamp(cmd: list[str], args: dict, ctrl: str) -> str:
+    """What a finished part must match to be kept: its command and the weights it used."""
+    import json
+
+    weights = {}
+    if ctrl != "mpc":
+        weights["kernel"] = _fingerprint(args["kernel"])
+    if ctrl == "kernel+agent" and args["agent"] is not None:
+        weights["agent"] = _fingerprint(args["agent"])
+    return json.dumps({"command": cmd, "weights": weights})
+
+
 def _run_parallel(units: list[tuple[str, str]], out: Path, jobs: int, workers: int, args: dict,
                   console) -> tuple[list, dict]:
     """Run each unit, a (terrain or "pushes", controller) pair, as its own ``kresl eval`` process,
@@ -220,12 +264,11 @@ def _run_parallel(units: list[tuple[str, str]], out: Path, jobs: int, workers: i
     ``out/.parts/UNIT__CONTROLLER``. Returns (terrain results with the controllers merged in
     ``units`` order, trajectories included, and the merged push sweep), read back from the parts'
     ``eval.json`` and ``trajectories_*.npz``; writes the merged ``trajectories_*.npz`` into ``out``
-    and removes the parts."""
+    and removes the parts. A run cut short (a time limit) leaves its finished parts behind: the same
+    command run again keeps them and runs only the rest."""
     import json
     import shutil
     import subprocess
-
-    import numpy as np
 
     from kresl_warp.evaluation import protocol as pr
 
@@ -238,28 +281,33 @@ def _run_parallel(units: list[tuple[str, str]], out: Path, jobs: int, workers: i
     procs: list[tuple[tuple[str, str], subprocess.Popen, Path]] = []
     pending = sorted(units, key=lambda u: (u[0] != "pushes", u[1] != "mpc"))
     done: dict[tuple[str, str], dict] = {}
+
+    def read_part(unit: tuple[str, str], d: Path) -> None:
+        done[unit] = json.loads((d / "eval.json").read_text())
+        for npz in d.glob("trajectories_*.npz"):
+            done[unit].setdefault("trajectories", {}).update(pr.load_trajectories(npz))
+
     while pending or procs:
         while pending and len(procs) < jobs:
             unit = pending.pop(0)
             name, ctrl = unit
-            d = parts / f"{name}__{ctrl.replace('+', '_')}"
+            d = part_dir(out, unit)
+            cmd = unit_command(unit, args, d)
+            # a part that an earlier, interrupted run finished with the same command and weights is kept
+            stamp = unit_stamp(cmd, args, ctrl)
+            if (d / "eval.json").exists() and (d / "unit.json").exists() and (d / "unit.json").read_text() == stamp:
+                read_part(unit, d)
+                console.print(f"kept {name} {ctrl} (finished by an earlier run)")
+                continue
             if d.exists():
                 shutil.rmtree(d)
-            cmd = [sys.executable, "-m", "kresl_warp.cli.app", "eval", "--controller", ctrl,
-                   "--episodes", str(args["episodes"]), "--attempts", str(args["attempts"]),
-                   "--time-per-target", str(args["time_per_target"]), "--kernel", str(args["kernel"]),
-                   "--device", args["device"], "--seed", str(args["seed"]), "--workers", str(share[unit]),
-                   "--out", str(d)]
-            cmd += ["--pushes", "--push-stride", str(args["push_stride"])] if name == "pushes" else ["--terrain", name]
-            if args["agent"] is not None and ctrl == "kernel+agent":
-                cmd += ["--agent", str(args["agent"])]
-            for item in (args["sets"] or []) if name != "pushes" else []:
-                cmd += ["--set", item]
             d.mkdir(parents=True, exist_ok=True)
+            (d / "unit.json").write_text(stamp)
             log = open(d / "log.txt", "w")
-            procs.append((unit, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT), d))
+            full = [sys.executable, "-m", "kresl_warp.cli.app", *cmd, "--workers", str(share[unit])]
+            procs.append((unit, subprocess.Popen(full, stdout=log, stderr=subprocess.STDOUT), d))
             console.print(f"started {name} {ctrl}")
-        time.sleep(1.0)
+        time.sleep(1.0 if procs else 0.0)
         for item in list(procs):
             unit, p, d = item
             if p.poll() is None:
@@ -268,25 +316,9 @@ def _run_parallel(units: list[tuple[str, str]], out: Path, jobs: int, workers: i
             if p.returncode != 0:
                 tail = (d / "log.txt").read_text().strip().splitlines()[-1:] or ["(no output)"]
                 fail(f"eval of {unit[0]} {unit[1]} failed (exit {p.returncode}): {tail[0]}")
-            done[unit] = json.loads((d / "eval.json").read_text())
-            for npz in d.glob("trajectories_*.npz"):
-                done[unit].setdefault("trajectories", {}).update(pr.load_trajectories(npz))
+            read_part(unit, d)
             console.print(f"finished {unit[0]} {unit[1]}")
-    results: list[dict] = []
-    sweep = None
-    for unit in units:
-        part = done[unit]
-        if unit[0] == "pushes":
-            if sweep is None:
-                sweep = {**part["push_sweep"], "controllers": {}}
-            sweep["controllers"].update(part["push_sweep"]["controllers"])
-            continue
-        r = part["terrains"][0]
-        if not results or results[-1]["terrain"] != unit[0]:
-            results.append({**r, "controllers": {}})
-        for ctrl, c in r["controllers"].items():
-            c["trajectory"] = np.asarray(part.get("trajectories", {}).get(ctrl, np.zeros((0, 0, 2))))
-            results[-1]["controllers"][ctrl] = c
+    results, sweep = pr.merge_parts([done[u] for u in units])
     for r in results:
         pr.save_trajectories(r, out / f"trajectories_{r['terrain']}.npz")
     shutil.rmtree(parts, ignore_errors=True)

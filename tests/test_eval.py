@@ -5,6 +5,7 @@ absorb knocks it over, and bad input gets one line and exit 2."""
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -224,16 +225,39 @@ def test_eval_writes_tables_and_pictures(tmp_path, monkeypatch):
 
 def test_eval_jobs_match_one_process(tmp_path, monkeypatch):
     """``--jobs`` runs every (terrain or push sweep, controller) pair as its own process: the merged
-    tables, trajectories and pictures equal those of the same run in one process."""
+    tables, trajectories and pictures equal those of the same run in one process; a part finished by
+    an interrupted earlier run of the same command is kept, one of another command is rerun."""
     monkeypatch.chdir(ROOT)
     common = ["eval", "--terrain", "flat", "--pushes", "--controller", "all", "--episodes", "2", "--attempts", "1",
               "--time-per-target", "0.5", "--workers", "0", "--push-stride", "5"]
     serial, parallel = tmp_path / "serial", tmp_path / "parallel"
     r = runner.invoke(app, common + ["--out", str(serial)])
     assert r.exit_code == 0, r.output
+    a = json.loads((serial / "eval.json").read_text())
+    # as if an earlier --jobs run had been cut off: a finished kernel part with the same command and
+    # weights (kept, so its marked reward comes through), and an mpc part of another command (rerun)
+    from kresl_warp.cli.evaluate import part_dir, unit_command, unit_stamp
+    from kresl_warp.pretrained import agent_path, kernel_path
+
+    args = dict(push_stride=5, episodes=2, attempts=1, time_per_target=0.5, kernel=kernel_path("base"),
+                agent=agent_path(), device="cpu", seed=0, sets=None)
+    for ctrl, stamp_of in (("kernel", "same"), ("mpc", "other")):
+        d = part_dir(parallel, ("flat", ctrl))
+        d.mkdir(parents=True)
+        cmd = unit_command(("flat", ctrl), args, d)
+        t = a["terrains"][0]
+        c = json.loads(json.dumps(t["controllers"][ctrl]))
+        c["summary"]["reward_per_step"] = [123.0, 0.0]
+        (d / "eval.json").write_text(json.dumps({"meta": {}, "terrains": [{**t, "controllers": {ctrl: c}}],
+                                                 "push_sweep": None}))
+        shutil.copy(serial / "trajectories_flat.npz", d / "trajectories_flat.npz")
+        (d / "unit.json").write_text(unit_stamp(cmd if stamp_of == "same" else cmd + ["--set", "x=1"], args, ctrl))
     r = runner.invoke(app, common + ["--jobs", "3", "--out", str(parallel)])
     assert r.exit_code == 0, r.output
-    a, b = (json.loads((d / "eval.json").read_text()) for d in (serial, parallel))
+    assert "kept flat kernel" in r.output and "kept flat mpc" not in r.output
+    b = json.loads((parallel / "eval.json").read_text())
+    assert b["terrains"][0]["controllers"]["kernel"]["summary"]["reward_per_step"] == [123.0, 0.0]
+    assert b["terrains"][0]["controllers"]["mpc"]["summary"]["reward_per_step"][0] < 1.0
     assert list(b["terrains"][0]["controllers"]) == ["mpc", "kernel", "kernel+agent"]
     def same(x, y):
         assert sorted(x) == sorted(y)

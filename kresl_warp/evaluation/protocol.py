@@ -227,6 +227,30 @@ def json_ready(results: list[dict], sweep: dict | None, meta: dict) -> dict:
     return {"meta": meta, "terrains": terr, "push_sweep": sweep}
 
 
+def merge_parts(parts: list[dict]) -> tuple[list[dict], dict | None]:
+    """Merge ``eval.json`` contents of runs of one (terrain or push sweep, controller) pair each
+    into (terrain results, push sweep), in the order given. A part's ``"trajectories"`` (controller
+    -> (T, E, 2), from :func:`load_trajectories`) become the controllers' trajectories; terrains
+    stay in order of first appearance."""
+    results: list[dict] = []
+    sweep = None
+    for part in parts:
+        if part.get("push_sweep"):
+            if sweep is None:
+                sweep = {**part["push_sweep"], "controllers": {}}
+            sweep["controllers"].update(part["push_sweep"]["controllers"])
+        for r in part.get("terrains", []):
+            into = next((x for x in results if x["terrain"] == r["terrain"]), None)
+            if into is None:
+                into = {**r, "controllers": {}}
+                results.append(into)
+            for ctrl, c in r["controllers"].items():
+                c = dict(c)
+                c["trajectory"] = np.asarray(part.get("trajectories", {}).get(ctrl, np.zeros((0, 0, 2))))
+                into["controllers"][ctrl] = c
+    return results, sweep
+
+
 def plot_trajectories(result: dict, terrain, path: Path) -> None:
     """Trunk paths of every episode over the terrain's height map, one panel per controller."""
     import matplotlib
