@@ -82,7 +82,8 @@ for stage in "$@"; do
         | tee "$OUT/train4k.txt"
       tail -n 15 /tmp/train4k.log > "$OUT/train4k_tail.txt"
       python3 -c "from kresl_warp.train import save_policy; save_policy('/tmp/train4k', '/tmp/train4k/agent.pt')"
-      tar czf "$OUT/train4k.tgz" -C /tmp/train4k agent.pt metrics.csv learning_curve.png train.json command.txt \
+      # checkpoint.pt too, so that a later call (a fresh machine) can --resume it
+      tar czf "$OUT/train4k.tgz" -C /tmp/train4k agent.pt checkpoint.pt metrics.csv learning_curve.png train.json command.txt \
         policy.onnx
       tail -n 3 /tmp/collect_none.log /tmp/collect_ext.log 2>/dev/null ;;
     trainpaper)
