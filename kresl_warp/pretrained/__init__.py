@@ -38,11 +38,13 @@ def ship_kernel(fit_dir: str | Path, variant: str, command: str) -> Path:
                      "collect": c}
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                             cwd=HERE).stdout.strip()
+    from kresl_warp.config import atomic_write_text, atomic_write_via
+
     dst = kernel_path(variant)
-    shutil.copyfile(fit_dir / "kernel.pt", dst)
+    atomic_write_via(dst, lambda tmp: shutil.copyfile(fit_dir / "kernel.pt", tmp))
     keep = {k: metrics[k] for k in ("best_val_l1", "best_epoch", "epochs", "val_l1_initial", "paper_val_l1",
                                     "val_l1_by_part", "train_samples", "val_samples", "train_segments",
                                     "val_segments", "wall_s", "device") if k in metrics}
     info = {"variant": variant, "command": command, "commit": commit, "data": data_meta, "metrics": keep}
-    dst.with_suffix(".json").write_text(json.dumps(info, indent=2) + "\n")
+    atomic_write_text(dst.with_suffix(".json"), json.dumps(info, indent=2) + "\n")
     return dst
