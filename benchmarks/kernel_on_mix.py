@@ -12,6 +12,7 @@ import argparse
 import json
 
 import torch
+import warp as wp
 
 from kresl_warp.envs.config import ResidualEnvConfig
 from kresl_warp.envs.prior import load_prior
@@ -31,7 +32,7 @@ def main() -> None:
     cfg = ResidualEnvConfig()
     cfg.sim.num_envs, cfg.sim.device, cfg.seed = a.envs, a.device, a.seed
     cfg.terrain_overrides = dict(s.split("=", 1) for s in a.sets)
-    env = ResidualEnv(cfg, load_prior(a.kernel, env_torch_device(a.device)))
+    env = ResidualEnv(cfg, load_prior(a.kernel, str(wp.device_to_torch(a.device))))
     zero = torch.zeros(a.envs, env.num_actions, device=env.device)
     for _ in range(int(round(a.seconds / cfg.sim.control_dt))):
         env.step(zero)
@@ -42,12 +43,6 @@ def main() -> None:
            "mean_episode_s": s["episode_steps"] * cfg.sim.control_dt / n if n else None,
            "targets_per_episode": s["episode_targets"] / n if n else None}
     print(json.dumps(out, indent=1))
-
-
-def env_torch_device(device: str) -> str:
-    import warp as wp
-
-    return str(wp.device_to_torch(wp.get_device(device)))
 
 
 if __name__ == "__main__":

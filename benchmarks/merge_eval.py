@@ -6,8 +6,8 @@ controller) pairs, completed from an earlier run of the same weights.
     python benchmarks/merge_eval.py --out DIR RUN/eval.json[:ctrl,ctrl...] ...
 
 Later sources replace earlier ones row by row; ``:ctrl,...`` takes only those controllers (and the
-push sweep only if listed without a filter). Writes ``DIR/eval.json`` (with a ``sources`` entry per
-row) and ``DIR/eval.md``.
+push sweep only if listed without a filter). Writes ``DIR/eval.json`` (``meta.merged_from`` names
+each row's source) and ``DIR/eval.md``.
 """
 
 from __future__ import annotations
@@ -16,10 +16,11 @@ import argparse
 import json
 from pathlib import Path
 
+from kresl_warp.config import atomic_write_text
 from kresl_warp.evaluation import protocol as pr
 
 
-def _load(spec: str) -> tuple[dict, str, set[str] | None]:
+def _load(spec: str) -> tuple[dict, str]:
     path, _, only = spec.partition(":")
     part = json.loads(Path(path).read_text())
     keep = set(only.split(",")) if only else None
@@ -27,7 +28,7 @@ def _load(spec: str) -> tuple[dict, str, set[str] | None]:
         part["terrains"] = [{**r, "controllers": {c: v for c, v in r["controllers"].items() if c in keep}}
                             for r in part.get("terrains", [])]
         part["push_sweep"] = None
-    return part, path, keep
+    return part, path
 
 
 def main() -> None:
@@ -37,7 +38,7 @@ def main() -> None:
     a = ap.parse_args()
     parts, where = [], {}
     for spec in a.sources:
-        part, path, _ = _load(spec)
+        part, path = _load(spec)
         parts.append(part)
         dev = part.get("meta", {}).get("device", "?")
         for r in part.get("terrains", []):
@@ -65,7 +66,7 @@ def main() -> None:
         md.append("\n## Push sweep (success = target reached)\n\n" + pr.markdown_table(header, rows))
         md.append("\n" + "\n".join(f"- {c}: {where[('pushes', c)]}" for c in sweep["controllers"]) + "\n")
     text = "\n".join(md)
-    (a.out / "eval.md").write_text(text)
+    atomic_write_text(a.out / "eval.md", text)
     print(text)
 
 

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from kresl_warp.cli.common import BadInput
+from kresl_warp.config import atomic_write_text, atomic_write_via
 
 DATASET_NPZ = "dataset.npz"
 DATASET_JSON = "dataset.json"
@@ -178,8 +179,6 @@ def save_dataset(path: str | os.PathLike, arrays: dict[str, np.ndarray], meta: d
         "envs": int(np.unique(data["env"]).shape[0]),
     }
     text = json.dumps(meta, indent=2) + "\n"
-    from kresl_warp.config import atomic_write_text, atomic_write_via
-
     atomic_write_via(folder / DATASET_NPZ, lambda tmp: np.savez_compressed(tmp, **data))
     atomic_write_text(folder / DATASET_JSON, text)
     return folder

@@ -38,6 +38,7 @@ import torch
 from torch import nn
 
 from kresl_warp.cli.common import BadInput
+from kresl_warp.config import atomic_write_via
 
 VARIANTS = ("base", "ind", "ext")
 """Kernel variants (SPEC)."""
@@ -277,8 +278,6 @@ def save_kernel(model: KernelMLP, path: str | os.PathLike, meta: dict | None = N
         "state_dict": {k: v.detach().to("cpu").clone() for k, v in model.state_dict().items()},
         "meta": meta,
     }
-    from kresl_warp.config import atomic_write_via
-
     atomic_write_via(path, lambda tmp: torch.save(payload, tmp))
 
 

@@ -9,6 +9,8 @@ import shutil
 import subprocess
 from pathlib import Path
 
+from kresl_warp.config import atomic_write_text, atomic_write_via
+
 HERE = Path(__file__).parent
 
 
@@ -38,8 +40,6 @@ def ship_kernel(fit_dir: str | Path, variant: str, command: str) -> Path:
                      "collect": c}
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                             cwd=HERE).stdout.strip()
-    from kresl_warp.config import atomic_write_text, atomic_write_via
-
     dst = kernel_path(variant)
     atomic_write_via(dst, lambda tmp: shutil.copyfile(fit_dir / "kernel.pt", tmp))
     keep = {k: metrics[k] for k in ("best_val_l1", "best_epoch", "epochs", "val_l1_initial", "paper_val_l1",
