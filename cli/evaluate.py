@@ -29,6 +29,13 @@ def _parse_sets(items: list[str] | None) -> dict[str, str]:
     return out
 
 
+WARM_UP_S = 0.01
+"""Seconds per target of the compile run before ``--jobs`` starts its parts (a couple of control steps)."""
+
+QPS_PER_TASK = 4
+"""Fewest QPs of an MPC unit per worker task (fewer would spend more on dispatch than on solving)."""
+
+
 def _default_workers() -> int:
     return max(1, min((os.cpu_count() or 1) - 1, 15))
 
@@ -134,7 +141,19 @@ def eval_cmd(
     if jobs > 1 and len(units) > 1:
         args = dict(push_stride=push_stride, episodes=episodes, attempts=attempts, time_per_target=time_per_target,
                     kernel=kernel, agent=agent if policy is not None else None, device=dev, seed=seed, sets=sets)
-        results, sweep = _run_parallel(units, out, min(jobs, len(units)), nworkers, args, console)
+
+        def warm_up() -> None:
+            # compile every kernel the parts need once, here, so the parts load them from Warp's cache
+            # instead of each compiling the same modules at the same time
+            console.print("compiling (one short run of every part)")
+            for name, t in terrains.items():
+                pr.evaluate_terrain(name, t, ctrls, episodes=episodes, device=dev, seed=seed,
+                                    time_per_target=WARM_UP_S, kernel=prior, policy=policy)
+            if pushes:
+                pr.push_sweep(ctrls, attempts=attempts, device=dev, seed=seed, kernel=prior, policy=policy,
+                              push_time=0.0, time_per_target=WARM_UP_S, substep_stride=push_stride)
+
+        results, sweep = _run_parallel(units, out, min(jobs, len(units)), nworkers, args, console, warm_up)
         for r in results:
             pr.save_png(pr.plot_trajectories, out / f"trajectories_{r['terrain']}.png", r, terrains[r["terrain"]])
         if sweep is not None:
@@ -257,8 +276,21 @@ def unit_stamp(cmd: list[str], args: dict, ctrl: str) -> str:
     return json.dumps({"command": cmd, "weights": weights})
 
 
+def mpc_workers(units: list[tuple[str, str]], workers: int, args: dict) -> dict[tuple[str, str], int]:
+    """QP worker processes of each unit: ``workers`` (0: none, in-process QPs) split so that every
+    task holds at least :data:`QPS_PER_TASK` of an MPC unit's QPs, at most ``workers`` per unit; the
+    non-MPC units get none. Together the MPC units may ask for more workers than ``workers``: the OS
+    shares the cores, and the cores of a unit that finished go to those still running."""
+    from kresl_warp.evaluation.protocol import PUSH_FORCES
+
+    envs = {u: (0 if u[1] != "mpc" else args["attempts"] * len(PUSH_FORCES) if u[0] == "pushes" else args["episodes"])
+            for u in units}
+    return {u: (min(workers, max(1, -(-envs[u] // QPS_PER_TASK))) if workers > 0 and envs[u] else 0)
+            for u in units}
+
+
 def _run_parallel(units: list[tuple[str, str]], out: Path, jobs: int, workers: int, args: dict,
-                  console) -> tuple[list, dict]:
+                  console, warm_up=None) -> tuple[list, dict]:
     """Run each unit, a (terrain or "pushes", controller) pair, as its own ``kresl eval`` process,
     ``jobs`` at a time (the push sweep and MPC units, the longest, first), into
     ``out/.parts/UNIT__CONTROLLER``. Returns (terrain results with the controllers merged in
@@ -273,11 +305,7 @@ def _run_parallel(units: list[tuple[str, str]], out: Path, jobs: int, workers: i
     from kresl_warp.evaluation import protocol as pr
 
     parts = out / ".parts"
-    # only the MPC needs QP workers: share them by envs (the push sweep has attempts x 14)
-    size = {u: (0 if u[1] != "mpc" else args["attempts"] * 14 if u[0] == "pushes" else args["episodes"])
-            for u in units}
-    total = sum(size.values()) or 1
-    share = {u: (max(round(workers * size[u] / total), 1) if workers > 0 and size[u] else 0) for u in units}
+    share = mpc_workers(units, workers, args)
     procs: list[tuple[tuple[str, str], subprocess.Popen, Path]] = []
     pending = sorted(units, key=lambda u: (u[0] != "pushes", u[1] != "mpc"))
     done: dict[tuple[str, str], dict] = {}
@@ -299,6 +327,9 @@ def _run_parallel(units: list[tuple[str, str]], out: Path, jobs: int, workers: i
                 read_part(unit, d)
                 console.print(f"kept {name} {ctrl} (finished by an earlier run)")
                 continue
+            if warm_up is not None:
+                warm_up()
+                warm_up = None
             if d.exists():
                 shutil.rmtree(d)
             d.mkdir(parents=True, exist_ok=True)

@@ -278,3 +278,17 @@ def test_eval_jobs_match_one_process(tmp_path, monkeypatch):
     assert (parallel / "trajectories_flat.png").stat().st_size > 10_000
     assert (parallel / "push_sweep.png").stat().st_size > 10_000
     assert not (parallel / ".parts").exists()
+
+
+def test_jobs_give_mpc_parts_enough_qp_workers():
+    """Every MPC part gets workers for its QPs in chunks of at least four, capped at --workers; the
+    other parts, and --workers 0, get none (QPs in the process)."""
+    from kresl_warp.cli.evaluate import mpc_workers
+
+    units = [("stairs", "mpc"), ("stairs", "kernel"), ("pushes", "mpc"), ("pushes", "kernel+agent")]
+    args = dict(episodes=16, attempts=10)
+    assert mpc_workers(units, 15, args) == {("stairs", "mpc"): 4, ("stairs", "kernel"): 0, ("pushes", "mpc"): 15,
+                                            ("pushes", "kernel+agent"): 0}
+    assert mpc_workers(units, 2, dict(episodes=3, attempts=1)) == {("stairs", "mpc"): 1, ("stairs", "kernel"): 0,
+                                                                   ("pushes", "mpc"): 2, ("pushes", "kernel+agent"): 0}
+    assert set(mpc_workers(units, 0, args).values()) == {0}
