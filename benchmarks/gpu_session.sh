@@ -7,6 +7,7 @@
 # files or one tarball in $OUT):
 #   bench terrain mpc   flat bench at 4096/16384 envs, every terrain at 4096, MPC collect bench 1/2/15 workers
 #   bgcollect           starts (setsid, in the background) the 500-target trot and ext collections, 7 workers each
+#   mixbench            bare `kresl bench` on the training ground at the trainbench sizes (TB_SIZES)
 #   trainbench          training throughput (sim + PPO) at 16384 and 4096 envs, nothing else running
 #   train               `kresl train --preset fast` at 4096 envs for TRAIN_MINUTES (default 4)
 #   trainpaper          `kresl train --preset paper` for TRAIN_MINUTES at PAPER_ENVS (default 2048), for the
@@ -70,9 +71,16 @@ for stage in "$@"; do
     trainbench)
       for n in ${TB_SIZES:-16384 4096}; do
         log train-throughput $n
-        timeout 150 kresl train --kernel kresl_warp/pretrained/kernel_base.pt --envs $n --steps 2M --device cuda:0 \
-          --seed 0 --out /tmp/tp$n 2>&1 | grep -E "^it|preset|done" | tail -3 | tee "$OUT/train_tp$n.txt"
+        timeout -s INT -k 30 ${TB_TIMEOUT:-170} kresl train --kernel kresl_warp/pretrained/kernel_base.pt --envs $n \
+          --steps ${TB_STEPS:-6M} --device cuda:0 --seed 0 --push-stride ${PUSH_STRIDE:-5} --out /tmp/tp$n 2>&1 \
+          | grep -E "^it|preset|done" | tail -3 | tee "$OUT/train_tp$n.txt"
+        cp /tmp/tp$n/metrics.csv "$OUT/train_tp${n}_metrics.csv" 2>/dev/null
       done ;;
+    mixbench)
+      # the bare `kresl bench` figure on the training ground at the trainbench sizes, for the ratio
+      log mixbench
+      timeout 300 kresl bench --device cuda:0 $(for n in ${TB_SIZES:-16384 4096}; do echo --envs $n; done) --seconds 3 \
+        --terrain training_mix --out "$OUT/bench_training_mix.json" 2>&1 | tail -8 | tee "$OUT/bench_training_mix.txt" ;;
     train)
       log train
       # SIGINT at the time-out: the trainer saves a checkpoint and exports as at the end
