@@ -92,7 +92,7 @@ for stage in "$@"; do
       python3 -c "from kresl_warp.train import save_policy; save_policy('/tmp/train4k', '/tmp/train4k/agent.pt')"
       # checkpoint.pt too, so that a later call (a fresh machine) can --resume it
       tar czf "$OUT/train4k.tgz" -C /tmp/train4k agent.pt checkpoint.pt metrics.csv learning_curve.png train.json command.txt \
-        policy.onnx
+        policy.onnx $(cd /tmp/train4k && ls best_policy.pt 2>/dev/null)
       tail -n 3 /tmp/collect_none.log /tmp/collect_ext.log 2>/dev/null ;;
     trainpaper)
       log trainpaper

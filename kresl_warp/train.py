@@ -28,8 +28,9 @@ Presets (``--preset``):
 A run directory holds ``train.json`` (the whole configuration, readable with
 :func:`load_train_config`), ``command.txt`` (every command line that ran it), ``checkpoint.pt``
 (latest, written atomically; snapshots under ``checkpoints/``), ``metrics.csv`` (one row per
-iteration), ``tb/`` (TensorBoard), and at the end ``policy.onnx``, ``policy.pt`` (TorchScript)
-and ``learning_curve.png``. The exported policies map the 54-float observation to the 12 raw
+iteration), ``tb/`` (TensorBoard), ``best_policy.pt`` (the actor at the best 50-iteration
+training-success window so far: the fast preset's success can fall again as its action noise
+shrinks), and at the end ``policy.onnx``, ``policy.pt`` (TorchScript) and ``learning_curve.png``. The exported policies map the 54-float observation to the 12 raw
 actions; the residual is ``clip(0.05 a, +-0.05 m)`` before the low-pass filter.
 
 Success criteria (tests/test_train.py): a few PPO iterations with 8 envs on the CPU run end to
@@ -50,6 +51,7 @@ import os
 import signal
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from contextlib import contextmanager, redirect_stdout
 from dataclasses import dataclass, field
@@ -70,6 +72,8 @@ RUN_KIND = "kresl-train"
 
 CHECKPOINT = "checkpoint.pt"
 CONFIG = "train.json"
+BEST_POLICY = "best_policy.pt"
+"""The actor at the best training-success window of a run (a slim policy file, see :func:`save_policy`)."""
 COMMAND = "command.txt"
 METRICS = "metrics.csv"
 
@@ -131,6 +135,11 @@ class TrainConfig:
     clock over all sessions of the run; ``None``: only ``total_steps`` ends it."""
     random_episode_start: bool = True
     """Start the first episodes at random lengths so time-outs do not come all at once."""
+    best_window: int = 50
+    """Iterations whose finished episodes make the success window that picks ``best_policy.pt``
+    (the actor at the best window so far); 0: no best policy."""
+    best_min_episodes: int = 100
+    """Fewest finished episodes in a window for it to count toward ``best_policy.pt``."""
     kernel: str = ""
     """The frozen kernel's file."""
     ppo: PPOConfig = field(default_factory=PPOConfig)
@@ -534,6 +543,10 @@ class Trainer:
         self.iteration = 0
         self.env_steps = 0
         self.wall_s = 0.0
+        self.best_success = -1.0
+        self.best_meta: dict = {}
+        self._window: deque = deque(maxlen=max(cfg.best_window, 1))
+        """(episodes, successes) of the last ``best_window`` iterations."""
 
     # -------------------------------------------------------------- run directory
     def _write_config(self) -> None:
@@ -556,6 +569,7 @@ class Trainer:
             "rsl_rl_cfg": rsl_rl_config(self.cfg),
             "torch_rng": torch.get_rng_state(),
             "cuda_rng": torch.cuda.get_rng_state_all() if self.env.device.startswith("cuda") else None,
+            "best": {"success": self.best_success, "meta": self.best_meta, "window": list(self._window)},
         }
         path = self.out / CHECKPOINT
         _atomic_torch_save(state, path)
@@ -572,6 +586,10 @@ class Trainer:
         self.iteration = int(ckpt["iteration"])
         self.env_steps = int(ckpt["env_steps"])
         self.wall_s = float(ckpt.get("wall_s", 0.0))
+        best = ckpt.get("best") or {}
+        self.best_success = float(best.get("success", -1.0))
+        self.best_meta = dict(best.get("meta") or {})
+        self._window.extend(tuple(map(float, w)) for w in best.get("window", []))
         torch.set_rng_state(ckpt["torch_rng"].cpu())
         if ckpt.get("cuda_rng") is not None and self.env.device.startswith("cuda"):
             torch.cuda.set_rng_state_all([s.cpu() for s in ckpt["cuda_rng"]])
@@ -663,6 +681,7 @@ class Trainer:
                         break
                     last = row
                     self._log(writer, row)
+                    self._track_best(row)
                     if self.iteration % self.cfg.save_interval == 0:
                         self.save_checkpoint()
                     if self.on_iteration is not None:
@@ -676,6 +695,28 @@ class Trainer:
             if writer is not None:
                 writer.close()
         return TrainResult(self.out, self.iteration, self.env_steps, interrupted, last)
+
+    def _track_best(self, row: dict) -> None:
+        """Add this iteration's episodes to the success window; when the window (at least
+        ``best_min_episodes`` episodes) beats the best so far, write the actor to ``best_policy.pt``."""
+        if self.cfg.best_window <= 0:
+            return
+        eps = float(row["episodes"])
+        self._window.append((eps, eps * row["success_rate"] if eps > 0 else 0.0))
+        count = sum(e for e, _ in self._window)
+        if count < self.cfg.best_min_episodes:
+            return
+        rate = sum(k for _, k in self._window) / count
+        if rate <= self.best_success:
+            return
+        self.best_success = rate
+        self.best_meta = {"iteration": self.iteration, "env_steps": self.env_steps, "wall_s": round(self.wall_s, 1),
+                          "success_window": rate, "window_episodes": int(count),
+                          "window_iterations": len(self._window)}
+        actor = {k: v.detach().cpu().clone() for k, v in self.alg.get_policy().state_dict().items()}
+        obj = {"format": POLICY_KIND, "rsl_rl_cfg": rsl_rl_config(self.cfg), "meta": self.best_meta,
+               "actor_state_dict": actor}
+        _atomic_torch_save(obj, self.out / BEST_POLICY)
 
     def _out_of_time(self) -> bool:
         m = self.cfg.max_minutes

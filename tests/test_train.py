@@ -220,6 +220,7 @@ def test_train_interrupt_resume_export(tmp_path, kernel_file):
     assert "it 3/3" in r.output and "it 1/" not in r.output
     ckpt = torch.load(out / CHECKPOINT, weights_only=False)
     assert ckpt["iteration"] == 3 and ckpt["env_steps"] == 3 * 128
+    assert len(ckpt["best"]["window"]) == 3  # the success window goes on across the resume
     assert [int(r["iteration"]) for r in _rows(out)] == [1, 2, 3]
     doc = json.loads((out / "train.json").read_text())
     assert doc["train"]["total_steps"] == 3 * 128 and doc["rsl_rl"]["num_steps_per_env"] == 16
@@ -280,3 +281,36 @@ def test_policy_file_round_trip_and_refusals(tmp_path):
         pickle.dump({"format": POLICY_KIND, "x": Evil()}, f)
     with pytest.raises(BadInput, match="not a readable checkpoint"):
         load_policy(bad)
+
+
+def test_best_policy_is_the_actor_at_the_best_success_window(tmp_path):
+    """``best_policy.pt`` holds the actor of the iteration that closed the best success window
+    (episode-weighted over the last ``best_window`` iterations, at least ``best_min_episodes``
+    episodes); a later, worse window leaves it alone, and it loads as a policy."""
+    from types import SimpleNamespace
+
+    from kresl_warp.train import BEST_POLICY, Trainer, build_actor, rsl_rl_config
+
+    cfg = preset_config("fast", num_envs=8)
+    cfg.best_window, cfg.best_min_episodes = 3, 10
+    actor = build_actor(rsl_rl_config(cfg), 54, 12)
+    trainer = Trainer(cfg, tmp_path, NominalPrior())
+    trainer.alg = SimpleNamespace(get_policy=lambda: actor)
+    # (episodes, success rate) per iteration; windows of 3 iterations
+    history = [(4, 1.0), (4, 1.0), (0, float("nan")), (6, 0.5), (10, 0.9), (10, 0.2), (20, 0.1)]
+    marks = {}
+    for i, (eps, rate) in enumerate(history, start=1):
+        with torch.no_grad():
+            actor.mlp[0].bias.fill_(float(i))  # tells the iterations' actors apart
+        trainer.iteration = i
+        trainer._track_best({"episodes": eps, "success_rate": rate})
+        marks[i] = (tmp_path / BEST_POLICY).stat().st_mtime_ns if (tmp_path / BEST_POLICY).exists() else None
+    # by hand: iterations 1-3 have 8 episodes (< 10): no best yet; 2-4: (4 + 3) / 10 = 0.7;
+    # 3-5: (3 + 9) / 16 = 0.75 (best); 4-6: 14 / 26; 5-7: 13 / 40
+    assert marks[3] is None and marks[4] is not None
+    saved = torch.load(tmp_path / BEST_POLICY, weights_only=True)
+    assert saved["meta"]["iteration"] == 5 and saved["meta"]["window_episodes"] == 16
+    assert saved["meta"]["success_window"] == pytest.approx(0.75)
+    assert trainer.best_success == pytest.approx(0.75)
+    policy = load_policy(tmp_path / BEST_POLICY)
+    assert float(policy.mlp[0].bias[0].detach()) == 5.0
