@@ -29,9 +29,6 @@ def _parse_sets(items: list[str] | None) -> dict[str, str]:
     return out
 
 
-WARM_UP_S = 0.01
-"""Seconds per target of the compile run before ``--jobs`` starts its parts (a couple of control steps)."""
-
 QPS_PER_TASK = 4
 """Fewest QPs of an MPC unit per worker task (fewer would spend more on dispatch than on solving)."""
 
@@ -141,19 +138,7 @@ def eval_cmd(
     if jobs > 1 and len(units) > 1:
         args = dict(push_stride=push_stride, episodes=episodes, attempts=attempts, time_per_target=time_per_target,
                     kernel=kernel, agent=agent if policy is not None else None, device=dev, seed=seed, sets=sets)
-
-        def warm_up() -> None:
-            # compile every kernel the parts need once, here, so the parts load them from Warp's cache
-            # instead of each compiling the same modules at the same time
-            console.print("compiling (one short run of every part)")
-            for name, t in terrains.items():
-                pr.evaluate_terrain(name, t, ctrls, episodes=episodes, device=dev, seed=seed,
-                                    time_per_target=WARM_UP_S, kernel=prior, policy=policy)
-            if pushes:
-                pr.push_sweep(ctrls, attempts=attempts, device=dev, seed=seed, kernel=prior, policy=policy,
-                              push_time=0.0, time_per_target=WARM_UP_S, substep_stride=push_stride)
-
-        results, sweep = _run_parallel(units, out, min(jobs, len(units)), nworkers, args, console, warm_up)
+        results, sweep = _run_parallel(units, out, min(jobs, len(units)), nworkers, args, console)
         for r in results:
             pr.save_png(pr.plot_trajectories, out / f"trajectories_{r['terrain']}.png", r, terrains[r["terrain"]])
         if sweep is not None:
@@ -290,7 +275,7 @@ def mpc_workers(units: list[tuple[str, str]], workers: int, args: dict) -> dict[
 
 
 def _run_parallel(units: list[tuple[str, str]], out: Path, jobs: int, workers: int, args: dict,
-                  console, warm_up=None) -> tuple[list, dict]:
+                  console) -> tuple[list, dict]:
     """Run each unit, a (terrain or "pushes", controller) pair, as its own ``kresl eval`` process,
     ``jobs`` at a time (the push sweep and MPC units, the longest, first), into
     ``out/.parts/UNIT__CONTROLLER``. Returns (terrain results with the controllers merged in
@@ -327,9 +312,6 @@ def _run_parallel(units: list[tuple[str, str]], out: Path, jobs: int, workers: i
                 read_part(unit, d)
                 console.print(f"kept {name} {ctrl} (finished by an earlier run)")
                 continue
-            if warm_up is not None:
-                warm_up()
-                warm_up = None
             if d.exists():
                 shutil.rmtree(d)
             d.mkdir(parents=True, exist_ok=True)
