@@ -30,8 +30,9 @@ A run directory holds ``train.json`` (the whole configuration, readable with
 (latest, written atomically; snapshots under ``checkpoints/``), ``metrics.csv`` (one row per
 iteration), ``tb/`` (TensorBoard), ``best_policy.pt`` (the actor at the best 50-iteration
 training-success window so far: the fast preset's success can fall again as its action noise
-shrinks), and at the end ``policy.onnx``, ``policy.pt`` (TorchScript) and ``learning_curve.png``. The exported policies map the 54-float observation to the 12 raw
-actions; the residual is ``clip(0.05 a, +-0.05 m)`` before the low-pass filter.
+shrinks), and at the end ``policy.onnx``, ``policy.pt`` (TorchScript) and ``learning_curve.png``.
+The exported policies map the 54-float observation to the 12 raw actions; the residual is
+``clip(0.05 a, +-0.05 m)`` before the low-pass filter.
 
 Success criteria (tests/test_train.py): a few PPO iterations with 8 envs on the CPU run end to
 end with finite losses; Ctrl-C saves a checkpoint; ``--resume`` continues from the saved
