@@ -362,10 +362,15 @@ def save_policy(checkpoint: str | os.PathLike, dst: str | os.PathLike, meta: dic
     if src.is_dir():
         src = src / CHECKPOINT
     ckpt = _load_weights(src, "cpu")
-    obj = {"format": POLICY_KIND, "rsl_rl_cfg": ckpt["rsl_rl_cfg"], "meta": meta or {},
-           "actor_state_dict": ckpt["alg"]["actor_state_dict"] if ckpt["format"] == RUN_KIND else ckpt["actor_state_dict"]}
+    state = ckpt["alg"]["actor_state_dict"] if ckpt["format"] == RUN_KIND else ckpt["actor_state_dict"]
+    return _write_policy(dst, ckpt["rsl_rl_cfg"], state, meta)
+
+
+def _write_policy(dst: str | os.PathLike, rsl_rl_cfg: dict, actor_state: dict, meta: dict | None) -> Path:
+    """Write a slim policy file (the format :func:`load_policy` reads) atomically. Returns ``dst``."""
     dst = Path(dst)
-    _atomic_torch_save(obj, dst)
+    _atomic_torch_save({"format": POLICY_KIND, "rsl_rl_cfg": rsl_rl_cfg, "meta": meta or {},
+                        "actor_state_dict": actor_state}, dst)
     return dst
 
 
@@ -715,9 +720,7 @@ class Trainer:
                           "success_window": rate, "window_episodes": int(count),
                           "window_iterations": len(self._window)}
         actor = {k: v.detach().cpu().clone() for k, v in self.alg.get_policy().state_dict().items()}
-        obj = {"format": POLICY_KIND, "rsl_rl_cfg": rsl_rl_config(self.cfg), "meta": self.best_meta,
-               "actor_state_dict": actor}
-        _atomic_torch_save(obj, self.out / BEST_POLICY)
+        _write_policy(self.out / BEST_POLICY, rsl_rl_config(self.cfg), actor, self.best_meta)
 
     def _out_of_time(self) -> bool:
         m = self.cfg.max_minutes
