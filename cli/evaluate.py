@@ -29,6 +29,30 @@ def _parse_sets(items: list[str] | None) -> dict[str, str]:
     return out
 
 
+def _parse_list(text: str, allowed, what: str) -> list[str]:
+    """``all`` or comma-separated names of ``allowed`` -> the names, in the order given."""
+    if text.strip() == "all":
+        return list(allowed)
+    names = [t.strip() for t in text.split(",") if t.strip()]
+    for n in names:
+        if n not in allowed:
+            raise BadInput(f"unknown {what} {n!r}; choose from: {', '.join(allowed)}, all")
+    if not names:
+        raise BadInput(f"--{what} names nothing")
+    return list(dict.fromkeys(names))
+
+
+def eval_units(names: list[str], ctrls: list[str], pushes: bool, together: bool) -> list[tuple[str, str]]:
+    """The worlds of a run as (scope, controllers) pairs: scope a comma-separated list of terrains
+    (all of them in one world with ``together``, else one each) or ``"pushes"``; controllers
+    comma-separated (:func:`~kresl_warp.evaluation.runners.world_groups`)."""
+    from kresl_warp.evaluation.runners import world_groups
+
+    scopes = ([",".join(names)] if together else list(names)) if names else []
+    scopes += ["pushes"] if pushes else []
+    return [(sc, ",".join(g)) for sc in scopes for g in world_groups(ctrls, together)]
+
+
 QPS_PER_TASK = 4
 """Fewest QPs of an MPC unit per worker task (fewer would spend more on dispatch than on solving)."""
 
@@ -38,9 +62,10 @@ def _default_workers() -> int:
 
 
 def eval_cmd(
-    terrain: str = typer.Option(None, "--terrain", help="tabletop|seesaw|sinusoidal|stairs|flat|all "
-                                "(default all, or none with --pushes)"),
-    controller: str = typer.Option("all", "--controller", help="mpc|kernel|kernel+agent|all"),
+    terrain: str = typer.Option(None, "--terrain", help="tabletop|seesaw|sinusoidal|stairs|flat|all, or a "
+                                "comma-separated list (default all, or none with --pushes)"),
+    controller: str = typer.Option("all", "--controller", help="mpc|kernel|kernel+agent|all, or a "
+                                   "comma-separated list"),
     episodes: int = typer.Option(16, "--episodes", help="Episodes per terrain and controller (4 start "
                                  "locations, repeated with small perturbations)"),
     pushes: bool = typer.Option(False, "--pushes", help="Run the push-recovery sweep (flat ground, 250..900 N)"),
@@ -57,8 +82,11 @@ def eval_cmd(
     video: Path = typer.Option(None, "--video", help="Render one episode per controller to this .mp4"),
     push_stride: int = typer.Option(1, "--push-stride", help="Sweep pushes act in every Nth physics substep: "
                                     "1 = continuously for 0.3 s (SPEC), 5 = once per control step (PyBullet)"),
-    jobs: int = typer.Option(1, "--jobs", help="Run every (terrain or push sweep, controller) pair as its "
-                             "own process, this many at a time (the MPC ones share --workers); 1: all in this process"),
+    jobs: int = typer.Option(1, "--jobs", help="Run every world (see --together) as its own process, this "
+                             "many at a time (the MPC ones share --workers); 1: all in this process"),
+    together: bool = typer.Option(None, "--together/--separate", help="One world for all terrains (and one "
+                                  "for kernel and kernel+agent together), or one per terrain and controller. "
+                                  "Default: together on CUDA (launch-bound), separate on CPU or with --video"),
 ) -> None:
     """Evaluate MPC, kernel and kernel + residual agent on the paper's terrains and under pushes."""
     import warp as wp
@@ -80,19 +108,15 @@ def eval_cmd(
             raise BadInput(f"--jobs must be >= 1, got {jobs}")
         if workers is not None and workers < 0:
             raise BadInput(f"--workers must be >= 0, got {workers}")
-        ctrls = list(CONTROLLERS) if controller == "all" else [controller]
-        if controller != "all" and controller not in CONTROLLERS:
-            raise BadInput(f"unknown controller {controller!r}; choose from: {', '.join(CONTROLLERS)}, all")
+        ctrls = _parse_list(controller, CONTROLLERS, "controller")
         if terrain is None:
             terrain = None if pushes else "all"
-        names = [] if terrain is None else (list(pr.EVAL_TERRAINS) if terrain == "all" else [terrain])
+        names = [] if terrain is None else _parse_list(terrain, pr.EVAL_TERRAINS, "terrain")
         overrides = _parse_sets(sets)
         from kresl_warp.terrains.registry import make_terrain
 
         terrains = {}
         for name in names:
-            if name not in pr.EVAL_TERRAINS:
-                raise BadInput(f"unknown terrain {name!r}; choose from: {', '.join(pr.EVAL_TERRAINS)}, all")
             t = make_terrain(name, overrides)
             terrains[name] = None if name == "flat" and not overrides else t
         if overrides and not names:
@@ -102,6 +126,10 @@ def eval_cmd(
         if video is not None and not names:
             raise BadInput("--video renders a terrain episode; give --terrain too")
         dev = check_device(device)
+        if together is None:
+            together = dev.startswith("cuda") and video is None
+        if together and video is not None:
+            raise BadInput("--video records one world per controller; drop --together")
         import warp as wp
 
         tdev = str(wp.device_to_torch(dev))
@@ -134,10 +162,11 @@ def eval_cmd(
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     results, sweep = [], None
-    units = [(u, c) for u in list(terrains) + (["pushes"] if pushes else []) for c in ctrls]
+    units = eval_units(list(terrains), ctrls, pushes, together)
     if jobs > 1 and len(units) > 1:
         args = dict(push_stride=push_stride, episodes=episodes, attempts=attempts, time_per_target=time_per_target,
-                    kernel=kernel, agent=agent if policy is not None else None, device=dev, seed=seed, sets=sets)
+                    kernel=kernel, agent=agent if policy is not None else None, device=dev, seed=seed, sets=sets,
+                    together=together)
         results, sweep = _run_parallel(units, out, min(jobs, len(units)), nworkers, args, console)
         for r in results:
             pr.save_png(pr.plot_trajectories, out / f"trajectories_{r['terrain']}.png", r, terrains[r["terrain"]])
@@ -162,25 +191,26 @@ def eval_cmd(
                     tasks[label] = bar.add_task(label, total=total)
                 bar.update(tasks[label], completed=k)
 
-            for i, (name, t) in enumerate(terrains.items()):
-                r = pr.evaluate_terrain(name, t, ctrls, episodes=episodes, device=dev, seed=seed,
-                                        time_per_target=time_per_target, kernel=prior, policy=policy,
-                                        workers=nworkers, progress=progress,
-                                        video_recorders=recorders if i == 0 else None)
-                results.append(r)
-                pr.save_png(pr.plot_trajectories, out / f"trajectories_{name}.png", r, t)
+            if terrains:
+                results = pr.evaluate_courses(terrains, ctrls, episodes=episodes, device=dev, seed=seed,
+                                              time_per_target=time_per_target, kernel=prior, policy=policy,
+                                              workers=nworkers, progress=progress, video_recorders=recorders,
+                                              together=together)
+            for r in results:
+                name = r["terrain"]
+                pr.save_png(pr.plot_trajectories, out / f"trajectories_{name}.png", r, terrains[name])
                 pr.save_trajectories(r, out / f"trajectories_{name}.npz")
             if pushes:
                 sweep = pr.push_sweep(ctrls, attempts=attempts, device=dev, seed=seed, kernel=prior, policy=policy,
                                       time_per_target=time_per_target, workers=nworkers, progress=progress,
-                                      substep_stride=push_stride)
+                                      substep_stride=push_stride, together=together)
                 pr.save_png(pr.plot_push_sweep, out / "push_sweep.png", sweep)
     wall = time.time() - t0
 
     meta = {"command": shlex.join(["kresl", *sys.argv[1:]]) if len(sys.argv) > 1 else "kresl eval",
             "device": dev, "seed": seed, "episodes": episodes, "time_per_target": time_per_target,
             "kernel": str(kernel), "agent": str(agent) if policy is not None else None, "wall_s": wall,
-            "overrides": overrides, "jobs": jobs}
+            "overrides": overrides, "jobs": jobs, "together": together}
     md = [f"# kresl eval\n\n`{meta['command']}` — {dev}, {wall:.0f} s\n"]
     if results:
         rows = pr.terrain_rows(results)
@@ -218,8 +248,8 @@ def _print_table(title: str, header: list[str], rows: list[list[str]], left: int
 
 
 def part_dir(out: Path, unit: tuple[str, str]) -> Path:
-    """Where ``--jobs`` runs ``unit``, a (terrain or "pushes", controller) pair."""
-    return out / ".parts" / f"{unit[0]}__{unit[1].replace('+', '_')}"
+    """Where ``--jobs`` runs ``unit``, a (terrains or "pushes", controllers) pair of :func:`eval_units`."""
+    return out / ".parts" / f"{unit[0].replace(',', '-')}__{unit[1].replace('+', '_').replace(',', '-')}"
 
 
 def unit_command(unit: tuple[str, str], args: dict, d: Path) -> list[str]:
@@ -227,9 +257,10 @@ def unit_command(unit: tuple[str, str], args: dict, d: Path) -> list[str]:
     name, ctrl = unit
     cmd = ["eval", "--controller", ctrl, "--episodes", str(args["episodes"]), "--attempts", str(args["attempts"]),
            "--time-per-target", str(args["time_per_target"]), "--kernel", str(args["kernel"]),
-           "--device", args["device"], "--seed", str(args["seed"]), "--out", str(d)]
+           "--device", args["device"], "--seed", str(args["seed"]), "--out", str(d),
+           "--together" if args.get("together") else "--separate"]
     cmd += ["--pushes", "--push-stride", str(args["push_stride"])] if name == "pushes" else ["--terrain", name]
-    if args["agent"] is not None and ctrl == "kernel+agent":
+    if args["agent"] is not None and "kernel+agent" in ctrl.split(","):
         cmd += ["--agent", str(args["agent"])]
     for item in (args["sets"] or []) if name != "pushes" else []:
         cmd += ["--set", item]
@@ -254,9 +285,10 @@ def unit_stamp(cmd: list[str], args: dict, ctrl: str) -> str:
     import json
 
     weights = {}
-    if ctrl != "mpc":
+    ctrls = ctrl.split(",")
+    if ctrls != ["mpc"]:
         weights["kernel"] = _fingerprint(args["kernel"])
-    if ctrl == "kernel+agent" and args["agent"] is not None:
+    if "kernel+agent" in ctrls and args["agent"] is not None:
         weights["agent"] = _fingerprint(args["agent"])
     return json.dumps({"command": cmd, "weights": weights})
 
@@ -268,17 +300,17 @@ def mpc_workers(units: list[tuple[str, str]], workers: int, args: dict) -> dict[
     shares the cores, and the cores of a unit that finished go to those still running."""
     from kresl_warp.evaluation.protocol import PUSH_FORCES
 
-    envs = {u: (0 if u[1] != "mpc" else args["attempts"] * len(PUSH_FORCES) if u[0] == "pushes" else args["episodes"])
-            for u in units}
+    envs = {u: (0 if "mpc" not in u[1].split(",") else args["attempts"] * len(PUSH_FORCES) if u[0] == "pushes"
+                else args["episodes"] * len(u[0].split(","))) for u in units}
     return {u: (min(workers, max(1, -(-envs[u] // QPS_PER_TASK))) if workers > 0 and envs[u] else 0)
             for u in units}
 
 
 def _run_parallel(units: list[tuple[str, str]], out: Path, jobs: int, workers: int, args: dict,
                   console) -> tuple[list, dict]:
-    """Run each unit, a (terrain or "pushes", controller) pair, as its own ``kresl eval`` process,
+    """Run each unit, a (terrains or "pushes", controllers) pair, as its own ``kresl eval`` process,
     ``jobs`` at a time (the push sweep and MPC units, the longest, first), into
-    ``out/.parts/UNIT__CONTROLLER``. Returns (terrain results with the controllers merged in
+    :func:`part_dir`. Returns (terrain results with the controllers merged in
     ``units`` order, trajectories included, and the merged push sweep), read back from the parts'
     ``eval.json`` and ``trajectories_*.npz``; writes the merged ``trajectories_*.npz`` into ``out``
     and removes the parts. A run cut short (a time limit) leaves its finished parts behind: the same
@@ -291,14 +323,14 @@ def _run_parallel(units: list[tuple[str, str]], out: Path, jobs: int, workers: i
 
     parts = out / ".parts"
     share = mpc_workers(units, workers, args)
-    procs: list[tuple[tuple[str, str], subprocess.Popen, Path]] = []
+    procs: list[tuple[tuple[str, str], subprocess.Popen, Path, float]] = []
     pending = sorted(units, key=lambda u: (u[0] != "pushes", u[1] != "mpc"))
     done: dict[tuple[str, str], dict] = {}
 
     def read_part(unit: tuple[str, str], d: Path) -> None:
         done[unit] = json.loads((d / "eval.json").read_text())
         for npz in d.glob("trajectories_*.npz"):
-            done[unit].setdefault("trajectories", {}).update(pr.load_trajectories(npz))
+            done[unit].setdefault("trajectories", {})[npz.stem[len("trajectories_"):]] = pr.load_trajectories(npz)
 
     while pending or procs:
         while pending and len(procs) < jobs:
@@ -318,11 +350,11 @@ def _run_parallel(units: list[tuple[str, str]], out: Path, jobs: int, workers: i
             (d / "unit.json").write_text(stamp)
             log = open(d / "log.txt", "w")
             full = [sys.executable, "-m", "kresl_warp.cli.app", *cmd, "--workers", str(share[unit])]
-            procs.append((unit, subprocess.Popen(full, stdout=log, stderr=subprocess.STDOUT), d))
+            procs.append((unit, subprocess.Popen(full, stdout=log, stderr=subprocess.STDOUT), d, time.time()))
             console.print(f"started {name} {ctrl}")
         time.sleep(1.0 if procs else 0.0)
         for item in list(procs):
-            unit, p, d = item
+            unit, p, d, t_start = item
             if p.poll() is None:
                 continue
             procs.remove(item)
@@ -330,7 +362,7 @@ def _run_parallel(units: list[tuple[str, str]], out: Path, jobs: int, workers: i
                 tail = (d / "log.txt").read_text().strip().splitlines()[-1:] or ["(no output)"]
                 fail(f"eval of {unit[0]} {unit[1]} failed (exit {p.returncode}): {tail[0]}")
             read_part(unit, d)
-            console.print(f"finished {unit[0]} {unit[1]}")
+            console.print(f"finished {unit[0]} {unit[1]} ({time.time() - t_start:.0f} s)")
     results, sweep = pr.merge_parts([done[u] for u in units])
     for r in results:
         pr.save_trajectories(r, out / f"trajectories_{r['terrain']}.npz")

@@ -3,8 +3,9 @@
 A terrain is a course in the world frame (z up, metres). It gives the simulator two things:
 
 - ``add_static(builder)``: ground shapes shared by all worlds (``body=-1``, world ``-1``), added once
-  to the top-level builder outside any world: a ground plane, Newton heightfields, or boxes. MuJoCo's
-  contact path convex-hulls non-convex triangle meshes, so static ground is never a mesh.
+  to the top-level builder outside any world: the ground plane at z = 0, then the course's own
+  features (``add_features``: Newton heightfields or boxes). MuJoCo's contact path convex-hulls
+  non-convex triangle meshes, so static ground is never a mesh.
 - ``add_bodies(builder)``: the moving parts of one world (seesaw plank, tabletop plate) with their
   joints, added to the per-env template builder (the one holding the robot) before ``replicate``.
   Positions are world coordinates, so the simulator must replicate with zero spacing (Newton's
@@ -38,7 +39,7 @@ class Terrain:
     """Base class: one subclass per terrain, its parameters a dataclass with the paper's defaults.
 
     Subclasses set ``name``, ``Params`` (the dataclass type) and ``summary`` (one line for
-    ``kresl terrain list``), and implement :meth:`mesh`, :meth:`height_at`, :meth:`add_static`,
+    ``kresl terrain list``), and implement :meth:`mesh`, :meth:`height_at`,
     :meth:`spawn_points` and :meth:`bounds`; :meth:`add_bodies` defaults to nothing.
     """
 
@@ -73,8 +74,14 @@ class Terrain:
         raise NotImplementedError
 
     def add_static(self, builder: newton.ModelBuilder) -> None:
-        """Add the static ground (shared by all worlds) to ``builder``, outside any world."""
-        raise NotImplementedError
+        """Add the static ground (shared by all worlds) to ``builder``, outside any world: the
+        ground plane, then :meth:`add_features`."""
+        builder.add_ground_plane(label=f"{self.name}_ground")
+        self.add_features(builder)
+
+    def add_features(self, builder: newton.ModelBuilder) -> None:
+        """Add the course's static shapes other than the ground plane (steps, heightfield,
+        supports) to ``builder``. Default: none."""
 
     def add_bodies(self, builder: newton.ModelBuilder) -> None:
         """Add one world's moving parts and their joints to the template ``builder``. Default: none."""

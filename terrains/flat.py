@@ -42,9 +42,6 @@ class Flat(Terrain):
     def height_at(self, xy: np.ndarray) -> np.ndarray:
         return np.zeros(np.asarray(xy).reshape(-1, 2).shape[0])
 
-    def add_static(self, builder: newton.ModelBuilder) -> None:
-        builder.add_ground_plane(label="flat_ground")
-
     def spawn_points(self) -> np.ndarray:
         r = self.params.spawn_radius
         xy = np.array([[-r, -r], [-r, r], [r, -r], [r, r]]) / np.sqrt(2.0)

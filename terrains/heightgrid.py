@@ -242,6 +242,5 @@ class HeightfieldTerrain(Terrain):
             return solid
         return concatenate([ground_plate(self.bounds(), thickness=-self.base_z), solid])
 
-    def add_static(self, builder: newton.ModelBuilder) -> None:
-        builder.add_ground_plane(label=f"{self.name}_ground")
+    def add_features(self, builder: newton.ModelBuilder) -> None:
         self.grid.add_to(builder, label=f"{self.name}_heightfield")

@@ -121,10 +121,9 @@ class Seesaw(Terrain):
         return np.maximum(top, 0.0)
 
     # -- Newton ---------------------------------------------------------------------------
-    def add_static(self, builder: newton.ModelBuilder) -> None:
+    def add_features(self, builder: newton.ModelBuilder) -> None:
         import warp as wp
 
-        builder.add_ground_plane(label="seesaw_ground")
         h = 0.5 * (self.pivot[2] - 0.5 * self.params.thickness) - 0.005
         builder.add_shape_box(
             body=-1,

@@ -81,10 +81,9 @@ class Stairs(Terrain):
             z = np.where(inside, np.maximum(z, c[2] + h[2]), z)
         return z
 
-    def add_static(self, builder: newton.ModelBuilder) -> None:
+    def add_features(self, builder: newton.ModelBuilder) -> None:
         import warp as wp
 
-        builder.add_ground_plane(label="stairs_ground")
         for i, (c, h) in enumerate(self.boxes()):
             builder.add_shape_box(
                 body=-1,

@@ -104,10 +104,9 @@ class Tabletop(Terrain):
     def height_at(self, xy: np.ndarray) -> np.ndarray:
         return np.maximum(box_top_height(xy, self.pivot, self.half_extents, np.eye(3)), 0.0)
 
-    def add_static(self, builder: newton.ModelBuilder) -> None:
+    def add_features(self, builder: newton.ModelBuilder) -> None:
         import warp as wp
 
-        builder.add_ground_plane(label="tabletop_ground")
         h = 0.5 * (self.pivot[2] - 0.5 * self.params.thickness) - 0.005
         builder.add_shape_box(
             body=-1,

@@ -185,6 +185,10 @@ def test_residual_env_follows_the_plan():
         (["--terrain", "stairs", "--controller", "kernel+agent", "--agent", "missing.pt"], "not found"),
         (["--terrain", "stairs", "--controller", "kernel", "--kernel", "missing.pt"], "not found"),
         (["--terrain", "stairs", "--video", "x.gif"], ".mp4"),
+        (["--terrain", "stairs,moon"], "unknown terrain 'moon'"),
+        (["--terrain", ","], "--terrain names nothing"),
+        (["--controller", "mpc,pid"], "unknown controller 'pid'"),
+        (["--terrain", "stairs", "--video", "x.mp4", "--together"], "--video records one world"),
     ],
 )
 def test_eval_bad_input(args, needle, tmp_path, monkeypatch):
@@ -292,3 +296,18 @@ def test_jobs_give_mpc_parts_enough_qp_workers():
     assert mpc_workers(units, 2, dict(episodes=3, attempts=1)) == {("stairs", "mpc"): 1, ("stairs", "kernel"): 0,
                                                                    ("pushes", "mpc"): 2, ("pushes", "kernel+agent"): 0}
     assert set(mpc_workers(units, 0, args).values()) == {0}
+    # all courses in one world: the MPC one holds 16 episodes of each of its two courses
+    both = [("tabletop,stairs", "mpc"), ("tabletop,stairs", "kernel,kernel+agent")]
+    assert mpc_workers(both, 15, args) == {both[0]: 8, both[1]: 0}
+
+
+def test_units_are_the_worlds_of_a_run():
+    from kresl_warp.cli.evaluate import eval_units
+
+    ctrls = ["mpc", "kernel", "kernel+agent"]
+    assert eval_units(["stairs", "flat"], ctrls, True, together=True) == [
+        ("stairs,flat", "mpc"), ("stairs,flat", "kernel,kernel+agent"), ("pushes", "mpc"),
+        ("pushes", "kernel,kernel+agent")]
+    assert eval_units(["stairs"], ["kernel+agent", "mpc"], False, together=False) == [
+        ("stairs", "kernel+agent"), ("stairs", "mpc")]
+    assert len(eval_units(["stairs", "flat"], ctrls, True, together=False)) == 9

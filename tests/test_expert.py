@@ -73,6 +73,25 @@ def test_reaches_three_consecutive_targets():
     assert all(np.all(np.linalg.norm(b - a, axis=1) >= 2.0) for a, b in zip(targets, targets[1:]) if (b != a).all())
 
 
+def test_inactive_envs_get_no_qp_and_the_others_walk_on_unchanged():
+    """``step(active=...)`` solves only the active envs' QPs: an inactive env gets no stance force
+    (it sinks), while an active one walks exactly as when every env is solved."""
+    cmd = np.array([[0.4, 0.0, 0.0], [0.4, 0.0, 0.0]], np.float32)
+    runs = []
+    for active in (None, np.array([True, False])):
+        world = World(SimConfig(num_envs=2, init_height=0.28))
+        expert = MPCExpert(world, gait="trot", t_stance=0.2)
+        expert.set_command(cmd)
+        for _ in range(150):
+            expert.step(active=active)
+        runs.append((world.numpy_state()["root_pos"].copy(), expert.forces.numpy().copy()))
+    (pos_all, f_all), (pos_one, f_one) = runs
+    np.testing.assert_allclose(pos_one[0], pos_all[0], atol=1e-5)
+    assert pos_all[0, 0] > 0.15 and pos_all[1, 0] > 0.15  # both walked forward when solved
+    assert np.all(f_one[1] == 0.0) and np.abs(f_all[1]).max() > 10.0
+    assert pos_one[1, 2] < pos_all[1, 2] - 0.05  # without stance forces the trunk sank
+
+
 def test_collect_writes_dataset(tmp_path):
     out = tmp_path / "d"
     r = CliRunner().invoke(app, ["collect", "--targets", "2", "--envs", "2", "--out", str(out),

@@ -76,6 +76,8 @@ def run_episodes(runner, plan: EvalPlan, time_per_target: float, *, label: str =
     dt = w.cfg.control_dt
     limit = max(int(round(time_per_target / dt)), 1)
     tracker = EpisodeTracker(w.num_envs, w.device, plan.num_targets, limit)
+    if hasattr(runner, "watch"):
+        runner.watch(tracker.end)
     max_steps = limit * plan.num_targets + 1
     video_until = max_steps
     traj = []
@@ -101,32 +103,101 @@ def run_episodes(runner, plan: EvalPlan, time_per_target: float, *, label: str =
     return tracker.results(), np.asarray(traj)
 
 
+def concat_plans(plans: list[EvalPlan], origins: list[np.ndarray] | None = None) -> EvalPlan:
+    """One plan of the episodes of ``plans`` in order, each plan's starts and targets shifted by
+    its planar ``origin`` (default: none)."""
+    origins = origins or [np.zeros(2)] * len(plans)
+    starts, targets = [], []
+    for p, o in zip(plans, origins):
+        o = np.asarray(o, dtype=np.float64).reshape(2)
+        starts.append(p.starts + np.array([o[0], o[1], 0.0, 0.0]))
+        targets.append(p.targets + o)
+    return EvalPlan(starts=np.concatenate(starts), targets=np.concatenate(targets),
+                    start_index=np.concatenate([p.start_index for p in plans]))
+
+
+def plan_reach(plan: EvalPlan, margin: float = 1.0) -> tuple[float, float, float, float]:
+    """The planar box around a plan's starts and targets, grown by ``margin`` [m]."""
+    xy = np.concatenate([plan.starts[:, :2], plan.targets.reshape(-1, 2)])
+    lo, hi = xy.min(axis=0) - margin, xy.max(axis=0) + margin
+    return float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1])
+
+
+def _layouts(terrains: dict, plans: dict[str, EvalPlan], together: bool) -> list[tuple[list[str], object, dict]]:
+    """(course names, the world's terrain, course -> planar origin) of each world to build: all
+    courses in one :class:`~kresl_warp.terrains.courses.CourseSet`, or one world per terrain."""
+    if not together or len(terrains) == 1:
+        return [([n], t, {n: np.zeros(2)}) for n, t in terrains.items()]
+    from kresl_warp.terrains.courses import CourseSet
+    from kresl_warp.terrains.flat import Flat
+
+    cs = CourseSet({n: (Flat() if t is None else t) for n, t in terrains.items()},
+                   reach={n: plan_reach(plans[n]) for n in terrains})
+    return [(list(terrains), cs, {n: cs.origin(n) for n in terrains})]
+
+
+def _controller_result(res: dict, traj: np.ndarray, sl: slice, origin: np.ndarray, recorder=None) -> dict:
+    """One controller's share (episodes ``sl``) of a world's results, its trajectory back in the
+    course's frame."""
+    part = {k: np.asarray(v)[sl] for k, v in res.items()}
+    t = np.asarray(traj)[:, sl] - np.asarray(origin).reshape(1, 1, 2) if np.asarray(traj).size else np.asarray(traj)
+    return {"summary": summarize(part), "episodes": {k: v.tolist() for k, v in part.items()}, "trajectory": t,
+            "recorder": recorder}
+
+
+def evaluate_courses(terrains: dict, controllers: list[str], *, episodes: int, device: str, seed: int,
+                     time_per_target: float, kernel, policy, workers: int = 0, progress: Progress | None = None,
+                     video_recorders: dict | None = None, together: bool = False) -> list[dict]:
+    """All ``controllers`` on every terrain of ``terrains`` (name -> terrain object, ``None`` for the
+    flat plane). With ``together``, every course sits in one world (a
+    :class:`~kresl_warp.terrains.courses.CourseSet`) and ``kernel`` and ``kernel+agent`` share it
+    (:func:`~kresl_warp.evaluation.runners.world_groups`): two worlds in all instead of one per
+    terrain and controller, which is what a launch-bound GPU wants. Returns one
+    :func:`evaluate_terrain` result per terrain, in order. ``video_recorders`` (optional, used
+    without ``together``): controller -> a callable that makes a recorder for a runner's world;
+    the first terrain's episodes are recorded."""
+    from kresl_warp.evaluation.runners import world_groups
+
+    plans = {n: protocol_plan(t, episodes, seed) for n, t in terrains.items()}
+    out = {n: {"terrain": n, "episodes": episodes, "time_per_target": time_per_target,
+               "plan": {"starts": plans[n].starts.tolist(), "targets": plans[n].targets.tolist()},
+               "controllers": {}} for n in terrains}
+    episode_s = time_per_target * max(p.num_targets for p in plans.values()) + 10.0
+    for names, world_terrain, origins in _layouts(terrains, plans, together):
+        for group in world_groups(controllers, together):
+            blocks = [(c, n) for c in group for n in names]
+            plan = concat_plans([plans[n] for _, n in blocks], [origins[n] for _, n in blocks])
+            wname = names[0] if len(names) == 1 else "courses"
+            runner = make_runner(group if len(group) > 1 else group[0], plan, wname, world_terrain, kernel=kernel,
+                                 policy=policy, device=device, seed=seed, workers=workers, episode_s=episode_s)
+            rec = None
+            if video_recorders and len(group) == 1 and group[0] in video_recorders and names[0] == next(iter(terrains)):
+                rec = video_recorders[group[0]](runner.world)
+            try:
+                res, traj = run_episodes(runner, plan, time_per_target, label=f"{wname} {'/'.join(group)}",
+                                         progress=progress, recorder=rec)
+            finally:
+                runner.close()
+            k = 0
+            for c, n in blocks:
+                e = plans[n].num_episodes
+                out[n]["controllers"][c] = _controller_result(res, traj, slice(k, k + e), origins[n], rec)
+                k += e
+    # controllers in the order asked for
+    for r in out.values():
+        r["controllers"] = {c: r["controllers"][c] for c in controllers}
+    return list(out.values())
+
+
 def evaluate_terrain(terrain_name: str, terrain, controllers: list[str], *, episodes: int, device: str, seed: int,
                      time_per_target: float, kernel, policy, workers: int = 0, progress: Progress | None = None,
                      video_recorders: dict | None = None) -> dict:
-    """All ``controllers`` on one terrain. Returns ``{"plan": ..., "controllers": {name: {"summary",
-    "episodes", "trajectory"}}}``; ``video_recorders`` (optional): controller -> a callable that
-    makes a recorder for a runner's world."""
-    plan = protocol_plan(terrain, episodes, seed)
-    out: dict = {"terrain": terrain_name, "episodes": episodes, "time_per_target": time_per_target,
-                 "plan": {"starts": plan.starts.tolist(), "targets": plan.targets.tolist()}, "controllers": {}}
-    episode_s = time_per_target * plan.num_targets + 10.0
-    for name in controllers:
-        runner = make_runner(name, plan, terrain_name, terrain, kernel=kernel, policy=policy, device=device,
-                             seed=seed, workers=workers, episode_s=episode_s)
-        rec = video_recorders[name](runner.world) if video_recorders and name in video_recorders else None
-        try:
-            res, traj = run_episodes(runner, plan, time_per_target, label=f"{terrain_name} {name}",
-                                     progress=progress, recorder=rec)
-        finally:
-            runner.close()
-        out["controllers"][name] = {
-            "summary": summarize(res),
-            "episodes": {k: np.asarray(v).tolist() for k, v in res.items()},
-            "trajectory": traj,
-            "recorder": rec,
-        }
-    return out
+    """All ``controllers`` on one terrain, one world each. Returns ``{"terrain", "episodes",
+    "time_per_target", "plan": {"starts", "targets"}, "controllers": {name: {"summary",
+    "episodes", "trajectory", "recorder"}}}``; see :func:`evaluate_courses`."""
+    return evaluate_courses({terrain_name: terrain}, controllers, episodes=episodes, device=device, seed=seed,
+                            time_per_target=time_per_target, kernel=kernel, policy=policy, workers=workers,
+                            progress=progress, video_recorders=video_recorders)[0]
 
 
 @wp.kernel
@@ -162,24 +233,35 @@ def push_plan(forces, attempts: int, seed: int, distance: float = 3.0) -> tuple[
 
 def push_sweep(controllers: list[str], *, attempts: int, device: str, seed: int, kernel, policy,
                forces=PUSH_FORCES, push_time: float = 2.0, duration: float = 0.3,
-               time_per_target: float = TIME_PER_TARGET,
-               workers: int = 0, progress: Progress | None = None, substep_stride: int = 1) -> dict:
-    """Push-recovery success per force and controller (see the module docstring)."""
-    plan, force, point = push_plan(forces, attempts, seed)
+               time_per_target: float = TIME_PER_TARGET, workers: int = 0, progress: Progress | None = None,
+               substep_stride: int = 1, together: bool = False) -> dict:
+    """Push-recovery success per force and controller (see the module docstring). With
+    ``together``, ``kernel`` and ``kernel+agent`` share one world (see :func:`evaluate_courses`)."""
+    from kresl_warp.evaluation.runners import world_groups
+
+    one, force, point = push_plan(forces, attempts, seed)
     out: dict = {"forces": list(map(int, forces)), "attempts": attempts, "push_time": push_time,
                  "duration": duration, "substep_stride": substep_stride, "controllers": {}}
-    for name in controllers:
-        runner = make_runner(name, plan, "flat", None, kernel=kernel, policy=policy, device=device, seed=seed,
-                             workers=workers, episode_s=time_per_target + 10.0, substep_stride=substep_stride)
+    e = one.num_episodes
+    for group in world_groups(controllers, together):
+        g = len(group)
+        plan = concat_plans([one] * g)
+        runner = make_runner(group if g > 1 else group[0], plan, "flat", None, kernel=kernel, policy=policy,
+                             device=device, seed=seed, workers=workers, episode_s=time_per_target + 10.0,
+                             substep_stride=substep_stride)
         step = int(round(push_time / runner.world.cfg.control_dt))
+        pushes = {"step": step, "force": np.tile(force, (g, 1)), "point": np.tile(point, (g, 1)), "duration": duration}
         try:
-            res, _ = run_episodes(runner, plan, time_per_target, label=f"push {name}", progress=progress,
-                                  pushes={"step": step, "force": force, "point": point, "duration": duration})
+            res, _ = run_episodes(runner, plan, time_per_target, label=f"push {'/'.join(group)}", progress=progress,
+                                  pushes=pushes)
         finally:
             runner.close()
-        ok = np.asarray(res["success"], dtype=np.float64).reshape(len(forces), attempts)
-        fell = np.asarray(res["fell"], dtype=np.float64).reshape(len(forces), attempts)
-        out["controllers"][name] = {"success": ok.mean(axis=1).tolist(), "fall": fell.mean(axis=1).tolist()}
+        for k, name in enumerate(group):
+            sl = slice(k * e, (k + 1) * e)
+            ok = np.asarray(res["success"], dtype=np.float64)[sl].reshape(len(forces), attempts)
+            fell = np.asarray(res["fell"], dtype=np.float64)[sl].reshape(len(forces), attempts)
+            out["controllers"][name] = {"success": ok.mean(axis=1).tolist(), "fall": fell.mean(axis=1).tolist()}
+    out["controllers"] = {c: out["controllers"][c] for c in controllers}
     return out
 
 
@@ -229,9 +311,9 @@ def json_ready(results: list[dict], sweep: dict | None, meta: dict) -> dict:
 
 def merge_parts(parts: list[dict]) -> tuple[list[dict], dict | None]:
     """Merge ``eval.json`` contents of runs of one (terrain or push sweep, controller) pair each
-    into (terrain results, push sweep), in the order given. A part's ``"trajectories"`` (controller
-    -> (T, E, 2), from :func:`load_trajectories`) become the controllers' trajectories; terrains
-    stay in order of first appearance."""
+    into (terrain results, push sweep), in the order given. A part's ``"trajectories"`` (terrain ->
+    controller -> (T, E, 2), from :func:`load_trajectories`) become the controllers' trajectories;
+    terrains stay in order of first appearance."""
     results: list[dict] = []
     sweep = None
     for part in parts:
@@ -246,7 +328,8 @@ def merge_parts(parts: list[dict]) -> tuple[list[dict], dict | None]:
                 results.append(into)
             for ctrl, c in r["controllers"].items():
                 c = dict(c)
-                c["trajectory"] = np.asarray(part.get("trajectories", {}).get(ctrl, np.zeros((0, 0, 2))))
+                trajs = part.get("trajectories", {}).get(r["terrain"], {})
+                c["trajectory"] = np.asarray(trajs.get(ctrl, np.zeros((0, 0, 2))))
                 into["controllers"][ctrl] = c
     return results, sweep
 

@@ -37,7 +37,11 @@ class ResidualRunner:
     :class:`~kresl_warp.envs.ResidualEnv` in plan mode (pushes off unless the sweep asks)."""
 
     def __init__(self, plan, terrain_name: str, terrain, prior: torch.nn.Module, policy=None, *,
-                 device: str = "cpu", seed: int = 0, episode_s: float = 120.0, substep_stride: int = 1):
+                 device: str = "cpu", seed: int = 0, episode_s: float = 120.0, substep_stride: int = 1,
+                 agent_envs: np.ndarray | None = None):
+        """``agent_envs`` (optional, (E,) bool): the envs the residual agent drives; the others run
+        the kernel alone (zero residual), so one world can hold both controllers. Default: all
+        envs when ``policy`` is given."""
         from kresl_warp.envs.residual import ResidualEnv
 
         n = plan.num_episodes
@@ -49,6 +53,9 @@ class ResidualRunner:
         self.policy = policy
         self._obs = self.env.get_observations()
         self._zeros = torch.zeros((n, self.env.num_actions), device=self.env.device)
+        self._agent = None
+        if policy is not None and agent_envs is not None and not np.all(agent_envs):
+            self._agent = torch.as_tensor(np.asarray(agent_envs, dtype=np.float32), device=self.env.device)[:, None]
 
     fall = property(lambda self: self.env.fall)
     reached = property(lambda self: self.env.reached)
@@ -59,6 +66,8 @@ class ResidualRunner:
     def step(self) -> None:
         with torch.no_grad():
             actions = self._zeros if self.policy is None else self.policy(self._obs)
+            if self._agent is not None:
+                actions = actions * self._agent
         self._obs, _, _, _ = self.env.step(actions)
 
     def close(self) -> None:
@@ -98,10 +107,17 @@ class MPCRunner:
         self._fall = cfg.fall
         self._d_min = float(cfg.command.d_min)
         self.blown_up = w.blown_up
+        self._end = None
+
+    def watch(self, end: wp.array) -> None:
+        """Solve QPs only for envs whose ``end`` flag (an
+        :class:`~kresl_warp.evaluation.tracker.EpisodeTracker`'s) is still ``RUNNING``: an ended
+        episode no longer counts, and its QPs would be most of the work late in a run."""
+        self._end = end
 
     def step(self) -> None:
         w, n, d, f = self.world, self.world.num_envs, self.world.device, self._fall
-        self.expert.step()
+        self.expert.step(active=None if self._end is None else self._end.numpy() == 0)
         wp.launch(
             ep.termination_kernel, dim=n,
             inputs=[w.root_tf, w.joint_pos, w.body_contact, w.blown_up, self.target, self._d_min,
@@ -129,13 +145,39 @@ def _count_kernel(reached: wp.array(dtype=wp.int32), count: wp.array(dtype=wp.in
     count[i] = count[i] + reached[i]
 
 
-def make_runner(controller: str, plan, terrain_name: str, terrain, *, kernel, policy, device: str, seed: int,
-                workers: int, episode_s: float, substep_stride: int = 1):
-    """The runner of ``controller`` (one of :data:`CONTROLLERS`). ``kernel``/``policy``: loaded
-    prior module and actor (``policy`` only for ``kernel+agent``)."""
-    if controller == "mpc":
+RESIDUAL = ("kernel", "kernel+agent")
+"""The controllers one :class:`ResidualRunner` world can hold side by side."""
+
+
+def world_groups(controllers: list[str], together: bool) -> list[list[str]]:
+    """The controllers that share a world: with ``together``, ``kernel`` and ``kernel+agent`` in
+    one (the same residual environment, the agent's actions masked to its envs) and ``mpc`` in its
+    own; else one world per controller. Order follows ``controllers``."""
+    if not together:
+        return [[c] for c in controllers]
+    groups: list[list[str]] = []
+    for c in controllers:
+        into = next((g for g in groups if c in RESIDUAL and g[0] in RESIDUAL), None)
+        if into is None:
+            groups.append([c])
+        else:
+            into.append(c)
+    return groups
+
+
+def make_runner(controllers: str | list[str], plan, terrain_name: str, terrain, *, kernel, policy, device: str,
+                seed: int, workers: int, episode_s: float, substep_stride: int = 1):
+    """The runner of ``controllers``: one of :data:`CONTROLLERS`, or a :func:`world_groups` group
+    with the plan's episodes split into equal consecutive blocks, one per controller.
+    ``kernel``/``policy``: loaded prior module and actor (``policy`` only for ``kernel+agent``)."""
+    group = [controllers] if isinstance(controllers, str) else list(controllers)
+    for c in group:
+        if c not in CONTROLLERS:
+            raise ValueError(f"unknown controller {c!r}")
+    if group == ["mpc"]:
         return MPCRunner(plan, terrain, device=device, seed=seed, workers=workers, substep_stride=substep_stride)
-    if controller in ("kernel", "kernel+agent"):
-        return ResidualRunner(plan, terrain_name, terrain, kernel, policy if controller == "kernel+agent" else None,
-                              device=device, seed=seed, episode_s=episode_s, substep_stride=substep_stride)
-    raise ValueError(f"unknown controller {controller!r}")
+    if "mpc" in group:
+        raise ValueError(f"mpc cannot share a world with {group}")
+    agent = np.repeat([c == "kernel+agent" for c in group], plan.num_episodes // len(group))
+    return ResidualRunner(plan, terrain_name, terrain, kernel, policy if agent.any() else None, device=device,
+                          seed=seed, episode_s=episode_s, substep_stride=substep_stride, agent_envs=agent)

@@ -80,9 +80,9 @@ class QPPool:
             self._pool = cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
 
     def __call__(self, pack: np.ndarray) -> np.ndarray:
-        if self._pool is None:
+        if self._pool is None or len(pack) < 2:
             return solve_pack(pack)
-        chunks = np.array_split(pack, self.workers)
+        chunks = np.array_split(pack, min(self.workers, len(pack)))
         return np.concatenate(list(self._pool.map(solve_pack, chunks)), axis=0)
 
     def close(self) -> None:
@@ -176,11 +176,19 @@ class MPCExpert:
         wp.launch(_zero_rows_kernel, dim=self.world.num_envs, inputs=[m], outputs=[self.prev_swing],
                   device=self.world.device)
 
-    def step(self) -> np.ndarray:
-        """One control step; returns the packed QP inputs (host copy) it acted on."""
+    def step(self, active: np.ndarray | None = None) -> np.ndarray:
+        """One control step; returns the packed QP inputs (host copy) it acted on. ``active``
+        (optional, (num_envs,) bool): solve only these envs' QPs; the others get no stance force."""
         self._pre()
         pack = self.pack.numpy().copy()  # on cpu, .numpy() aliases the device array
-        self.forces.assign(self.qp(pack).astype(np.float32))
+        if active is None or active.all():
+            forces = self.qp(pack)
+        else:
+            forces = np.zeros((len(pack), 4, 3))
+            idx = np.flatnonzero(active)
+            if idx.size:
+                forces[idx] = self.qp(pack[idx])
+        self.forces.assign(forces.astype(np.float32))
         self.world.step()
         self._post()
         return pack
