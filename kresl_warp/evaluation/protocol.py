@@ -1,9 +1,9 @@
 """The evaluation protocol of the paper, batched: terrain courses and the push-recovery sweep.
 
-:func:`evaluate_terrain` runs every episode of one terrain and controller side by side (one env
-per episode) until each has ended (see :mod:`~kresl_warp.evaluation.tracker`), then reduces them
-to the paper's metrics: reward per step, targets reached, success (all targets) and fall rate,
-each mean ± std over episodes. :func:`push_sweep` walks the robot on flat ground to one target
+:func:`evaluate_courses` runs every episode of the terrains and controllers side by side (one env
+per episode; on a GPU every course in one world) until each has ended (see
+:mod:`~kresl_warp.evaluation.tracker`), then reduces them to the paper's metrics: reward per
+step, targets reached, success (all targets) and fall rate, each mean ± std over episodes. :func:`push_sweep` walks the robot on flat ground to one target
 3 m ahead and pushes it 2 s after the start, once per episode, with each force of 250..900 N
 (step 50) in a random horizontal direction at a random point of the trunk's surface, 10 attempts
 per force and controller; success = target reached. Results are plain dicts (JSON-ready).
