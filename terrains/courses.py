@@ -54,8 +54,9 @@ class CourseSet(Terrain):
         self._slots: list[tuple[float, float, str]] = []  # (x from, x to, name) in the world frame
         x = 0.0
         for i, (name, t) in enumerate(self.courses.items()):
-            b = reach.get(name, t.bounds())
-            b = (min(b[0], t.bounds()[0]), max(b[1], t.bounds()[1]), min(b[2], t.bounds()[2]), max(b[3], t.bounds()[3]))
+            own = t.bounds()
+            r = reach.get(name, own)
+            b = (min(r[0], own[0]), max(r[1], own[1]), min(r[2], own[2]), max(r[3], own[3]))
             ox = x - b[0] if i else 0.0
             self._origins[name] = np.array([ox, 0.0])
             self._slots.append((ox + b[0], ox + b[1], name))

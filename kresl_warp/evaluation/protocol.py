@@ -140,7 +140,7 @@ def _controller_result(res: dict, traj: np.ndarray, sl: slice, origin: np.ndarra
     """One controller's share (episodes ``sl``) of a world's results, its trajectory back in the
     course's frame."""
     part = {k: np.asarray(v)[sl] for k, v in res.items()}
-    t = np.asarray(traj)[:, sl] - np.asarray(origin).reshape(1, 1, 2) if np.asarray(traj).size else np.asarray(traj)
+    t = np.asarray(traj)[:, sl] - np.asarray(origin).reshape(1, 1, 2)
     return {"summary": summarize(part), "episodes": {k: v.tolist() for k, v in part.items()}, "trajectory": t,
             "recorder": recorder}
 
@@ -168,8 +168,8 @@ def evaluate_courses(terrains: dict, controllers: list[str], *, episodes: int, d
             blocks = [(c, n) for c in group for n in names]
             plan = concat_plans([plans[n] for _, n in blocks], [origins[n] for _, n in blocks])
             wname = names[0] if len(names) == 1 else "courses"
-            runner = make_runner(group if len(group) > 1 else group[0], plan, wname, world_terrain, kernel=kernel,
-                                 policy=policy, device=device, seed=seed, workers=workers, episode_s=episode_s)
+            runner = make_runner(group, plan, wname, world_terrain, kernel=kernel, policy=policy, device=device,
+                                 seed=seed, workers=workers, episode_s=episode_s)
             rec = None
             if video_recorders and len(group) == 1 and group[0] in video_recorders and names[0] == next(iter(terrains)):
                 rec = video_recorders[group[0]](runner.world)
@@ -246,7 +246,7 @@ def push_sweep(controllers: list[str], *, attempts: int, device: str, seed: int,
     for group in world_groups(controllers, together):
         g = len(group)
         plan = concat_plans([one] * g)
-        runner = make_runner(group if g > 1 else group[0], plan, "flat", None, kernel=kernel, policy=policy,
+        runner = make_runner(group, plan, "flat", None, kernel=kernel, policy=policy,
                              device=device, seed=seed, workers=workers, episode_s=time_per_target + 10.0,
                              substep_stride=substep_stride)
         step = int(round(push_time / runner.world.cfg.control_dt))

@@ -153,16 +153,8 @@ def world_groups(controllers: list[str], together: bool) -> list[list[str]]:
     """The controllers that share a world: with ``together``, ``kernel`` and ``kernel+agent`` in
     one (the same residual environment, the agent's actions masked to its envs) and ``mpc`` in its
     own; else one world per controller. Order follows ``controllers``."""
-    if not together:
-        return [[c] for c in controllers]
-    groups: list[list[str]] = []
-    for c in controllers:
-        into = next((g for g in groups if c in RESIDUAL and g[0] in RESIDUAL), None)
-        if into is None:
-            groups.append([c])
-        else:
-            into.append(c)
-    return groups
+    shared = [c for c in controllers if c in RESIDUAL] if together else []
+    return [shared if c in shared else [c] for c in controllers if c not in shared[1:]]
 
 
 def make_runner(controllers: str | list[str], plan, terrain_name: str, terrain, *, kernel, policy, device: str,
