@@ -1,7 +1,7 @@
 """``kresl fit-kernel``: fit the kernel MLP (base | ind | ext) on a ``kresl collect`` dataset.
 
 Writes ``--out/kernel.pt`` (best-validation checkpoint), ``fit_config.json``, ``metrics.json``,
-``loss_curve.png``, ``tb/`` and ``summary.json`` (see ``kresl_warp.kernel.fit``).
+``loss_curve.png``, ``tb/``, ``summary.json`` and, with ``--keep-every K``, ``epochs/epoch_<k>.pt`` (see ``kresl_warp.kernel.fit``).
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ def fit_kernel(
     tune: int = typer.Option(0, help="Optuna trials (LR, decay, width, depth, dropout) before the final fit; 0: off"),
     study: str | None = typer.Option(None, help="'targets': val L1 for 10/25/50/100/200/400 training targets"),
     device: str = typer.Option("cpu", help="torch device: cpu or cuda:N"),
+    keep_every: int = typer.Option(0, help="Also keep every K-th epoch's weights in --out/epochs/ (0: best only)"),
     force: bool = typer.Option(False, "--force", help="Write into an existing --out"),
 ) -> None:
     """Fit the kernel (4x256 MLP, L1, batch 200, Adam 0.0024 decaying to 0.7x) on MPC data and
@@ -37,6 +38,8 @@ def fit_kernel(
         fail(f"--epochs must be > 0, got {epochs}")
     if seeds <= 0:
         fail(f"--seeds must be > 0, got {seeds}")
+    if keep_every < 0:
+        fail(f"--keep-every must be >= 0, got {keep_every}")
     if tune < 0:
         fail(f"--tune must be >= 0, got {tune}")
     if study is not None and study not in STUDIES:
@@ -47,10 +50,10 @@ def fit_kernel(
         fail(f"--out {out} exists and is not a folder")
     if out.exists() and not force:
         fail(f"{out} exists; pass --force to overwrite it")
-    run_guarded(_run, variant, data, out, epochs, seed, seeds, tune, study, device)
+    run_guarded(_run, variant, data, out, epochs, seed, seeds, tune, study, device, keep_every)
 
 
-def _run(variant, data, out, epochs, seed, seeds, tune, study, device) -> None:
+def _run(variant, data, out, epochs, seed, seeds, tune, study, device, keep_every) -> None:
     from rich.console import Console
 
     from kresl_warp.kernel import fit as kfit
@@ -61,7 +64,7 @@ def _run(variant, data, out, epochs, seed, seeds, tune, study, device) -> None:
     if tune:
         kfit.require_optuna()
     ds = load_dataset(data)
-    cfg = kfit.FitConfig(variant=variant, epochs=epochs, seed=seed, device=device, data=str(data))
+    cfg = kfit.FitConfig(variant=variant, epochs=epochs, seed=seed, device=device, data=str(data), keep_every=keep_every)
     cfg.check()
     console = Console(stderr=True)
     if study == "targets":

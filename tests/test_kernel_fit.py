@@ -326,6 +326,25 @@ def test_fit_loss_falls_and_writes_outputs(dataset_dir, tmp_path):
             assert part[axis] == pytest.approx(float(err[..., a][mask].mean()), rel=1e-4)
 
 
+def test_kept_epochs_hold_that_epochs_weights(dataset_dir, tmp_path):
+    ds = kds.load_dataset(dataset_dir)
+    cfg = kfit.FitConfig(epochs=4, keep_every=2, hidden=32, data=str(dataset_dir))
+    r = kfit.fit(cfg, ds, tmp_path / "run")
+    kept = sorted((tmp_path / "run" / "epochs").glob("*.pt"))
+    assert [p.name for p in kept] == ["epoch_002.pt", "epoch_004.pt"]
+    _, va = kds.split_by_segments(ds["segment"], cfg.val_fraction, cfg.split_seed)
+    c = kds.torch_columns(ds, va)
+    for path in kept:
+        k = load_kernel(path)
+        epoch = k.meta["epoch"]
+        with torch.no_grad():
+            l1 = float((k(c["v_cmd"], c["yaw_cmd"], c["phase_norm"]) - c["feet"]).abs().mean())
+        assert l1 == pytest.approx(r.val_l1[epoch - 1], rel=1e-4)  # that epoch's validation L1, recomputed
+    if r.best_epoch == 4:
+        inp = _random_inputs(10)
+        assert torch.equal(load_kernel(kept[-1])(*inp), r.model(*inp))
+
+
 def test_diverged_fit_is_refused(dataset_dir, tmp_path):
     ds = kds.load_dataset(dataset_dir)
     with pytest.raises(kfit.Diverged, match="never finite"):
@@ -396,6 +415,7 @@ def _one_line(r) -> str:
         (["--epochs", "0"], "--epochs must be > 0"),
         (["--epochs", "-3"], "--epochs must be > 0"),
         (["--seeds", "0"], "--seeds must be > 0"),
+        (["--keep-every", "-1"], "--keep-every must be >= 0"),
         (["--study", "lr"], "unknown --study"),
         (["--device", "tpu"], "unknown device"),
         (["--device", "cuda:7"], "not available"),

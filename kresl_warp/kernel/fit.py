@@ -11,6 +11,7 @@ Outputs of one fit in ``out/``::
     metrics.json      train / val L1 per epoch [m], best val L1 (and, for the best weights, by foot
                       axis for stance and swing feet: ``val_l1_by_part``), split sizes, throughput
     loss_curve.png    train and val L1 per epoch (log scale), paper value dashed
+    epochs/           with ``keep_every`` K: every K-th epoch's weights, ``epoch_<k>.pt``
     tb/               tensorboard scalars (train/l1, val/l1, lr)
     summary.json      best val L1 over seeds: values, mean, std (ddof 1), best seed
 
@@ -97,6 +98,9 @@ class FitConfig:
     and OpenMP spinning makes more threads many times slower on a busy machine."""
     data: str = ""
     """Dataset folder (bookkeeping)."""
+    keep_every: int = 0
+    """Also keep the weights of every K-th epoch as ``out/epochs/epoch_<k>.pt`` (0: only the best),
+    for choosing among epochs by a closed-loop check after the fit."""
 
     def check(self) -> None:
         """Raise :class:`BadInput` (one line) on an invalid value."""
@@ -110,6 +114,8 @@ class FitConfig:
             raise BadInput(f"lr_final_ratio must be in (0, 1], got {self.lr_final_ratio}")
         if not 0 <= self.dropout < 1:
             raise BadInput(f"dropout must be in [0, 1), got {self.dropout}")
+        if not (isinstance(self.keep_every, int) and self.keep_every >= 0):
+            raise BadInput(f"keep_every must be an integer >= 0, got {self.keep_every!r}")
         if self.num_targets is not None and self.num_targets <= 0:
             raise BadInput(f"num_targets must be > 0, got {self.num_targets}")
 
@@ -388,6 +394,10 @@ def _fit(cfg: FitConfig, dev: torch.device, data: KernelDataset, out, progress: 
                 if improved:
                     model.meta = {**meta, "best_val_l1": val_l1, "best_epoch": epoch}
                     save_kernel(model, out / "kernel.pt")
+                if cfg.keep_every and epoch % cfg.keep_every == 0:
+                    model.meta = {**meta, "epoch": epoch, "val_l1": val_l1}
+                    (out / "epochs").mkdir(exist_ok=True)
+                    save_kernel(model, out / "epochs" / f"epoch_{epoch:03d}.pt")
                 metrics["wall_s"] = time.perf_counter() - wall0
                 _write_json(out / "metrics.json", metrics)
             if trial is not None:
