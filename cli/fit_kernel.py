@@ -25,6 +25,8 @@ def fit_kernel(
     tune: int = typer.Option(0, help="Optuna trials (LR, decay, width, depth, dropout) before the final fit; 0: off"),
     study: str | None = typer.Option(None, help="'targets': val L1 for 10/25/50/100/200/400 training targets"),
     device: str = typer.Option("cpu", help="torch device: cpu or cuda:N"),
+    init: Path | None = typer.Option(None, help="Start from this kernel checkpoint (same variant) instead of fresh weights"),
+    lr: float = typer.Option(0.0024, help="Initial learning rate (decays linearly to 0.7x over the run)"),
     keep_every: int = typer.Option(0, help="Also keep every K-th epoch's weights in --out/epochs/ (0: best only)"),
     force: bool = typer.Option(False, "--force", help="Write into an existing --out"),
 ) -> None:
@@ -38,6 +40,12 @@ def fit_kernel(
         fail(f"--epochs must be > 0, got {epochs}")
     if seeds <= 0:
         fail(f"--seeds must be > 0, got {seeds}")
+    if not lr > 0:
+        fail(f"--lr must be > 0, got {lr}")
+    if init is not None and not init.is_file():
+        fail(f"--init {init} is not a file")
+    if init is not None and (tune or study):
+        fail("--init cannot be combined with --tune or --study")
     if keep_every < 0:
         fail(f"--keep-every must be >= 0, got {keep_every}")
     if tune < 0:
@@ -50,10 +58,10 @@ def fit_kernel(
         fail(f"--out {out} exists and is not a folder")
     if out.exists() and not force:
         fail(f"{out} exists; pass --force to overwrite it")
-    run_guarded(_run, variant, data, out, epochs, seed, seeds, tune, study, device, keep_every)
+    run_guarded(_run, variant, data, out, epochs, seed, seeds, tune, study, device, keep_every, init, lr)
 
 
-def _run(variant, data, out, epochs, seed, seeds, tune, study, device, keep_every) -> None:
+def _run(variant, data, out, epochs, seed, seeds, tune, study, device, keep_every, init, lr) -> None:
     from rich.console import Console
 
     from kresl_warp.kernel import fit as kfit
@@ -64,7 +72,8 @@ def _run(variant, data, out, epochs, seed, seeds, tune, study, device, keep_ever
     if tune:
         kfit.require_optuna()
     ds = load_dataset(data)
-    cfg = kfit.FitConfig(variant=variant, epochs=epochs, seed=seed, device=device, data=str(data), keep_every=keep_every)
+    cfg = kfit.FitConfig(variant=variant, epochs=epochs, seed=seed, device=device, data=str(data), keep_every=keep_every,
+                          init="" if init is None else str(init), lr=lr)
     cfg.check()
     console = Console(stderr=True)
     if study == "targets":

@@ -345,6 +345,19 @@ def test_kept_epochs_hold_that_epochs_weights(dataset_dir, tmp_path):
         assert torch.equal(load_kernel(kept[-1])(*inp), r.model(*inp))
 
 
+def test_init_trains_on_from_a_checkpoint(dataset_dir, tmp_path):
+    ds = kds.load_dataset(dataset_dir)
+    first = kfit.fit(kfit.FitConfig(epochs=2, hidden=32, data=str(dataset_dir)), ds, tmp_path / "a")
+    start = load_kernel(tmp_path / "a" / "kernel.pt")
+    r = kfit.fit(kfit.FitConfig(epochs=1, hidden=32, lr=1e-12, init=str(tmp_path / "a" / "kernel.pt")), ds, None)
+    # before its first step the second fit scores the checkpoint's best val L1, with its normalisation
+    assert r.metrics["val_l1_initial"] == pytest.approx(first.best_val_l1, rel=1e-5)
+    for name in ("in_mean", "in_std", "out_mean", "out_std"):
+        assert torch.equal(getattr(r.model, name), getattr(start, name))
+    with pytest.raises(BadInput, match="kernel-base 4x32; this fit is kernel-ext"):
+        kfit.fit(kfit.FitConfig(variant="ext", epochs=1, hidden=32, init=str(tmp_path / "a" / "kernel.pt")), ds, None)
+
+
 def test_diverged_fit_is_refused(dataset_dir, tmp_path):
     ds = kds.load_dataset(dataset_dir)
     with pytest.raises(kfit.Diverged, match="never finite"):
@@ -416,6 +429,8 @@ def _one_line(r) -> str:
         (["--epochs", "-3"], "--epochs must be > 0"),
         (["--seeds", "0"], "--seeds must be > 0"),
         (["--keep-every", "-1"], "--keep-every must be >= 0"),
+        (["--lr", "0"], "--lr must be > 0"),
+        (["--init", "no/such.pt"], "is not a file"),
         (["--study", "lr"], "unknown --study"),
         (["--device", "tpu"], "unknown device"),
         (["--device", "cuda:7"], "not available"),
@@ -426,6 +441,15 @@ def test_cli_bad_options(dataset_dir, tmp_path, extra, needle):
     r = runner.invoke(app, ["fit-kernel", "--data", str(dataset_dir), "--out", str(out), *extra])
     assert r.exit_code == 2 and needle in _one_line(r)
     assert not out.exists()
+
+
+def test_cli_corrupt_init_is_refused(dataset_dir, tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    out = tmp_path / "out"
+    r = runner.invoke(app, ["fit-kernel", "--data", str(dataset_dir), "--out", str(out), "--init", str(bad)])
+    assert r.exit_code == 2 and "not a readable kernel checkpoint" in _one_line(r)
+    assert not (out / "kernel.pt").exists()
 
 
 def test_cli_bad_data(tmp_path):

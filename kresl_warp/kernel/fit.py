@@ -45,6 +45,7 @@ from kresl_warp.kernel.model import (
     count_parameters,
     feet_to_rows,
     kernel_features,
+    load_kernel,
     resolve_device,
     save_kernel,
 )
@@ -98,6 +99,9 @@ class FitConfig:
     and OpenMP spinning makes more threads many times slower on a busy machine."""
     data: str = ""
     """Dataset folder (bookkeeping)."""
+    init: str = ""
+    """Start from this kernel checkpoint's weights and normalisation instead of a fresh network
+    (same variant and width/depth): to train a finished fit on, e.g. at a lower ``lr``."""
     keep_every: int = 0
     """Also keep the weights of every K-th epoch as ``out/epochs/epoch_<k>.pt`` (0: only the best),
     for choosing among epochs by a closed-loop check after the fit."""
@@ -289,6 +293,12 @@ def _fit(cfg: FitConfig, dev: torch.device, data: KernelDataset, out, progress: 
     assert not shared, "a segment is in both splits"
 
     model = KernelMLP(cfg.variant, cfg.hidden, cfg.depth, cfg.dropout)
+    if cfg.init:
+        start = load_kernel(cfg.init, "cpu")
+        if (start.variant, start.hidden, start.depth) != (cfg.variant, cfg.hidden, cfg.depth):
+            raise BadInput(f"--init {cfg.init} is kernel-{start.variant} {start.depth}x{start.hidden}; this fit is "
+                           f"kernel-{cfg.variant} {cfg.depth}x{cfg.hidden}")
+        model.load_state_dict(start.state_dict())
     rows = {}
     for split, idx in (("train", train_idx), ("val", val_idx)):
         c = torch_columns(data, idx)
@@ -296,7 +306,8 @@ def _fit(cfg: FitConfig, dev: torch.device, data: KernelDataset, out, progress: 
         rows[split] = (x, feet_to_rows(cfg.variant, c["feet"]))
         if split == "val":
             swing_va = (c["phase_norm"] >= 1.0).reshape(-1, 1 if cfg.variant == "ind" else 4).to(dev)
-    model.set_normalization(*rows["train"])
+    if not cfg.init:  # a started network keeps the normalisation it was trained with
+        model.set_normalization(*rows["train"])
     model.to(dev)
     xn_tr, yn_tr = (model.normalize_inputs(rows["train"][0].to(dev)), model.normalize_labels(rows["train"][1].to(dev)))
     xn_va, yn_va = (model.normalize_inputs(rows["val"][0].to(dev)), model.normalize_labels(rows["val"][1].to(dev)))
