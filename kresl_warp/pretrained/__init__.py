@@ -24,8 +24,9 @@ def agent_path() -> Path:
     return HERE / "agent.pt"
 
 
-def ship_kernel(fit_dir: str | Path, variant: str, command: str) -> Path:
-    """Copy ``fit_dir/kernel.pt`` here as kernel_<variant>.pt with a JSON of provenance and metrics."""
+def ship_kernel(fit_dir: str | Path, variant: str, command: str, init: dict | None = None) -> Path:
+    """Copy ``fit_dir/kernel.pt`` here as kernel_<variant>.pt with a JSON of provenance and metrics.
+    ``init``: for a fit started from another kernel (``--init``), that kernel's provenance JSON."""
     fit_dir = Path(fit_dir)
     metrics = json.loads((fit_dir / "metrics.json").read_text())
     data_meta = {}
@@ -46,5 +47,7 @@ def ship_kernel(fit_dir: str | Path, variant: str, command: str) -> Path:
                                     "val_l1_by_part", "train_samples", "val_samples", "train_segments",
                                     "val_segments", "wall_s", "device") if k in metrics}
     info = {"variant": variant, "command": command, "commit": commit, "data": data_meta, "metrics": keep}
+    if init is not None:
+        info["init"] = init
     atomic_write_text(dst.with_suffix(".json"), json.dumps(info, indent=2) + "\n")
     return dst
