@@ -18,6 +18,8 @@
 #   eval                the full protocol: every terrain x controller plus the push sweep, with the new agent
 #                       (EVAL_JOBS processes, default 4: on CUDA all courses share a world, kernel and kernel+agent
 #                       share one; so mpc and kernel(+agent) on the courses and in the push sweep; EVAL_TIMEOUT s)
+#   evalsmoke           a short four-world check: SMOKE_TERRAINS (default stairs,seesaw) x all controllers, 4 episodes,
+#                       --together --jobs 2 (EVAL_TIMEOUT s, default 300)
 #   gather              waits for the fits and tars kernels + metrics
 #   tests               the CUDA tests
 #   terraintests        (in the background) the terrain drop/seesaw/tabletop tests on CUDA; `wait` collects it
@@ -132,6 +134,12 @@ for stage in "$@"; do
       ( time timeout ${EVAL_TIMEOUT:-560} kresl eval --terrain all --pushes --device cuda:0 --agent $agent --workers ${EVAL_WORKERS:-15} --jobs ${EVAL_JOBS:-4} --push-stride ${PUSH_STRIDE:-5} \
         --out /tmp/eval ) 2>&1 | grep -v "^Module" | tail -40 | tee "$OUT/eval.txt"
       tar czf "$OUT/eval.tgz" -C /tmp eval ;;
+    evalsmoke)
+      log evalsmoke
+      ( time timeout ${EVAL_TIMEOUT:-300} kresl eval --terrain ${SMOKE_TERRAINS:-stairs,seesaw} --controller all --episodes 4 \
+        --device cuda:0 --together --jobs 2 --workers ${EVAL_WORKERS:-15} --push-stride ${PUSH_STRIDE:-5} --out /tmp/evalsmoke ) \
+        2>&1 | grep -v "^Module" | tail -30 | tee "$OUT/evalsmoke.txt"
+      tar czf "$OUT/evalsmoke.tgz" -C /tmp evalsmoke ;;
     gather)
       log gather
       for v in none ext; do
