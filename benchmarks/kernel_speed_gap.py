@@ -26,10 +26,13 @@ from kresl_warp.kernel.model import load_kernel
 SPEEDS = (0.1, 0.2, 0.3, 0.4, 0.5)
 
 
-def stance_sweep(feet: np.ndarray, swing: np.ndarray, dt: float) -> float:
-    """Mean backward speed [m/s] of stance feet in the trunk frame, from consecutive rows
-    (T, 4, 3) that are both stance for that foot."""
+def stance_sweep(feet: np.ndarray, swing: np.ndarray, dt: float, pairs: np.ndarray | None = None) -> float:
+    """Mean backward speed [m/s] of stance feet in the trunk frame, from consecutive rows of
+    ``feet`` (T, 4, 3) that are both stance for that foot; ``pairs`` (T-1,) keeps only some
+    row pairs (e.g. those of one walk and one speed bin)."""
     st = ~swing[1:] & ~swing[:-1]
+    if pairs is not None:
+        st &= pairs[:, None]
     dx = (feet[1:, :, 0] - feet[:-1, :, 0]) / dt
     return float(-dx[st].mean())
 
@@ -39,13 +42,11 @@ def data_sweep(path: Path, dt: float = 0.005, half_bin: float = 0.05) -> list[di
     o = np.lexsort((d["time"], d["segment"]))
     v, seg, t = d["v_cmd"][o, 0], d["segment"][o], d["time"][o]
     feet, swing = d["feet"][o].reshape(-1, 4, 3), d["swing"][o].reshape(-1, 4).astype(bool)
-    nxt = (seg[1:] == seg[:-1]) & (np.abs(np.diff(t) - dt) < 1e-4)
-    st = ~swing[1:] & ~swing[:-1] & nxt[:, None]
-    dx = (feet[1:, :, 0] - feet[:-1, :, 0]) / dt
+    same_walk = (seg[1:] == seg[:-1]) & (np.abs(np.diff(t) - dt) < 1e-4)
     rows = []
     for s in SPEEDS:
-        m = (np.abs(v[1:] - s) <= half_bin)[:, None] & st
-        rows.append({"vx": s, "stance_sweep": float(-dx[m].mean()), "samples": int(m.any(1).sum())})
+        pairs = same_walk & (np.abs(v[1:] - s) <= half_bin)
+        rows.append({"vx": s, "stance_sweep": stance_sweep(feet, swing, dt, pairs), "samples": int(pairs.sum())})
     return rows
 
 
