@@ -11,9 +11,17 @@ Chase law (desired command, before rate limiting). With the target ``(px, py)`` 
 heading frame, ``d = |(px, py)|`` and the heading error ``e = atan2(py, px)`` in (-pi, pi]:
 
     yaw_rate* = sign(e) * min(k_yaw |e|,  sqrt(2 yaw_brake |e|),  yaw_rate_max)
-    s         = max(cos e, 0)^2                 (forward weight; 0 once the target is abeam)
-    vx*       = min(k_vx d, vx_max) * s         (never negative: turn, don't back away)
-    vy*       = clamp(k_vy py, +-vy_max) * s
+    c         = max(cos e, 0)                   (0 once the target is abeam)
+    u         = min(k_vx d, vx_max) * c         (planar speed toward the target)
+    vx*       = u * c = u cos e                 (never negative: turn, don't back away)
+    vy*       = clamp(k_vy u sin e, +-vy_max)
+
+The planar velocity ``(vx*, vy*)`` points at the target (up to the vy clamp, which at full
+speed binds between 27 and 63 deg of heading error): a base whose heading lags or drifts still
+walks the straight line to its target instead of strafing across it. (A lateral term
+proportional to the target's lateral offset ``py`` saturates for a far target at a heading error
+of a degree, and a policy that under-follows small yaw commands then crabs off the line by
+metres; tests/test_command.py.)
 
 The yaw rate is proportional to the heading error near the goal heading. Away from it the rate
 is also capped by the braking law ``sqrt(2 a e)``: at the rate limit the yaw rate can only ramp at
@@ -21,11 +29,11 @@ is also capped by the braking law ``sqrt(2 a e)``: at the rate limit the yaw rat
 radians. ``yaw_brake`` is half that ramp rate, so the yaw rate can always be brought to zero by the
 time the heading error closes; it also means the chase law tops out at
 ``sqrt(2 yaw_brake pi)`` ~ 0.56 rad/s, inside the pi/4 clamp (raise ``yaw_brake`` toward the
-ramp rate to use more of it, at the price of some overshoot). The cos^2 weight keeps the robot turning almost on the spot toward
-a target behind or beside it, and lets it speed up smoothly as the target comes into view. The
-lateral term strafes toward the target while the heading is still closing. The desired command is
-then rate-limited: ``cmd += clamp(cmd* - cmd, +-max_delta)``. It lands exactly on ``cmd*`` when
-that is within reach, so a command that starts inside the clamps stays inside them.
+ramp rate to use more of it, at the price of some overshoot). The cos weights keep the robot
+turning almost on the spot toward a target behind or beside it, and let it speed up smoothly as
+the target comes into view. The desired command is then rate-limited:
+``cmd += clamp(cmd* - cmd, +-max_delta)``. It lands exactly on ``cmd*`` when that is within
+reach, so a command that starts inside the clamps stays inside them.
 
 Pose inputs may be given in three layouts (each a generic-kernel overload, compiled with the
 module):
@@ -76,7 +84,7 @@ class CommandParams:
     k_vx: float
     """Forward speed per metre of distance [1/s]."""
     k_vy: float
-    """Lateral speed per metre of lateral offset [1/s]."""
+    """Scale of the lateral component of the velocity toward the target (1: it points at it)."""
 
 
 def command_params(
@@ -95,7 +103,8 @@ def command_params(
         k_yaw: yaw-rate gain [1/s].
         yaw_brake: braking deceleration of the yaw cap [rad/s^2]; default half the ramp rate
             ``max_delta / update_period``.
-        k_vx, k_vy: forward / lateral gains [1/s].
+        k_vx: speed per metre of distance [1/s].
+        k_vy: scale of the lateral velocity component (1 = the velocity points at the target).
     """
     cfg = cfg or CommandConfig()
     ratio = 1.0 / (cfg.rate_hz * control_dt)
@@ -197,9 +206,11 @@ def chase_command(px: float, py: float, p: CommandParams) -> wp.vec3:
     c = 0.0
     if d > 0.0:
         c = wp.max(px / d, 0.0)
-    s = c * c
-    vx = wp.min(p.k_vx * d, p.vx_max) * s
-    vy = wp.clamp(p.k_vy * py, -p.vy_max, p.vy_max) * s
+    u = wp.min(p.k_vx * d, p.vx_max) * c
+    vx = u * c
+    vy = 0.0
+    if d > 0.0:
+        vy = wp.clamp(p.k_vy * u * py / d, -p.vy_max, p.vy_max)
     return wp.vec3(vx, vy, wz)
 
 

@@ -49,10 +49,11 @@ def chase_np(px, py, p):
     ae = np.abs(e)
     wz = np.sign(e) * np.minimum.reduce([p["k_yaw"] * ae, np.sqrt(2 * p["yaw_brake"] * ae),
                                          np.full_like(ae, p["yaw_rate_max"])])
-    c = np.where(d > 0, np.maximum(px / np.where(d > 0, d, 1.0), 0.0), 0.0)
-    s = c * c
-    vx = np.minimum(p["k_vx"] * d, p["vx_max"]) * s
-    vy = np.clip(p["k_vy"] * py, -p["vy_max"], p["vy_max"]) * s
+    safe = np.where(d > 0, d, 1.0)
+    c = np.where(d > 0, np.maximum(px / safe, 0.0), 0.0)
+    u = np.minimum(p["k_vx"] * d, p["vx_max"]) * c
+    vx = u * c
+    vy = np.where(d > 0, np.clip(p["k_vy"] * u * py / safe, -p["vy_max"], p["vy_max"]), 0.0)
     return np.stack([vx, vy, wz], 1)
 
 
@@ -328,6 +329,49 @@ def test_turns_toward_target_behind(device, moving):
         closest = np.minimum(closest, np.hypot(*(target - b.xy).T))
     assert not behind.any(), "still facing away after 20 s"
     assert np.all(closest <= CFG.d_min), "turned, but did not then walk to the target"
+
+
+def test_velocity_points_at_target(device):
+    """Wherever vy is inside its clamp, the desired planar velocity points at the target: its
+    angle in the heading frame equals the bearing e = atan2(py, px) (targets within 80 deg of the
+    heading, so vx > 0), and its size is min(k_vx d, vx_max) cos e."""
+    rng = np.random.default_rng(8)
+    n = 2000
+    d = rng.uniform(0.6, 20.0, n)
+    e = rng.uniform(-np.radians(80), np.radians(80), n)
+    target = np.stack([d * np.cos(e), d * np.sin(e)], 1)
+    b = Batch(n, device, np.zeros((n, 2)), np.zeros(n), target=target)
+    for _ in range(1200):  # 120 updates of at most 0.005: every component settles on its target
+        b.command_step()
+    cmd = b.command.numpy()
+    inside = np.abs(cmd[:, 1]) < 0.99 * CFG.vy_max
+    assert inside.sum() > n // 3
+    np.testing.assert_allclose(np.arctan2(cmd[inside, 1], cmd[inside, 0]), e[inside], atol=2e-3)
+    speed = np.minimum(d, CFG.vx_max) * np.cos(e)
+    np.testing.assert_allclose(np.hypot(cmd[inside, 0], cmd[inside, 1]), speed[inside], atol=2e-3)
+
+
+@pytest.mark.parametrize("bias", [0.01, -0.02])
+def test_straight_path_under_heading_drift(device, bias):
+    """A base whose heading drifts (its yaw rate is the command plus ``bias`` rad/s, as a policy
+    that ignores small yaw commands does) walks to a target 20 m ahead along the straight line:
+    the commanded velocity keeps pointing at the target, so the base is never more than 5 cm off
+    the line, although its heading ends several degrees off. (A strafe law that saturates vy for
+    any lateral offset of the far target would carry it 1.4 m off at 0.01 rad/s.)"""
+    n = 4
+    b = Batch(n, device, np.zeros((n, 2)), np.zeros(n), target=np.tile([20.0, 0.0], (n, 1)))
+    worst = 0.0
+    for k in range(int(60.0 / DT)):
+        b.command_step()
+        if b.reached.numpy().all():
+            break
+        cmd = b.command.numpy().astype(np.float64)
+        cmd[:, 2] += bias
+        b.integrate(cmd)
+        worst = max(worst, float(np.abs(b.xy[:, 1]).max()))
+    assert b.reached.numpy().all(), "did not reach the target"
+    assert abs(np.degrees(b.yaw).mean()) > 0.5  # the heading did drift
+    assert worst < 0.05, worst
 
 
 def _time_bounds():

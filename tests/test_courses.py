@@ -80,7 +80,7 @@ def test_eval_together_matches_separate_worlds(tmp_path, monkeypatch):
     monkeypatch.chdir(ROOT)
     runner = CliRunner()
     common = ["eval", "--terrain", "stairs,seesaw", "--pushes", "--attempts", "1", "--controller", "all",
-              "--episodes", "2", "--time-per-target", "1.5", "--workers", "0", "--push-stride", "5"]
+              "--episodes", "2", "--time-per-target", "2.5", "--workers", "0", "--push-stride", "5"]
     out = {}
     for mode in ("together", "separate"):
         r = runner.invoke(app, common + [f"--{mode}", "--out", str(tmp_path / mode)])
