@@ -27,6 +27,8 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
+from kresl_warp.analysis import quat_yaw_np
+from kresl_warp.config import atomic_write_text
 from kresl_warp.envs.prior import load_prior
 from kresl_warp.evaluation.plan import EvalPlan
 from kresl_warp.evaluation.runners import make_runner
@@ -41,13 +43,8 @@ def _plan(targets: list[tuple[float, float]]) -> EvalPlan:
     return EvalPlan(starts=np.zeros((1, 4)), targets=t, start_index=np.zeros(1, int))
 
 
-def _yaw(tf: np.ndarray) -> float:
-    x, y, z, w = tf[3:7]
-    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
-
-
 def _run(ctrl: str, plan: EvalPlan, seconds: float, prior, policy, device: str) -> np.ndarray:
-    """(T, 5) rows every 0.1 s: time, x, y, yaw rate, commanded yaw rate; plus the yaw at the end."""
+    """(T, 6) rows every 0.1 s: time, x, y, yaw rate, commanded yaw rate, heading."""
     r = make_runner(ctrl, plan, "flat", None, kernel=prior, policy=policy, device=device, seed=0, workers=0,
                     episode_s=seconds + 10.0)
     command = r.expert.cg.command if ctrl == "mpc" else r.env.command
@@ -56,7 +53,7 @@ def _run(ctrl: str, plan: EvalPlan, seconds: float, prior, policy, device: str) 
         r.step()
         if k % 20 == 19:
             tf, vel, cmd = r.world.root_tf.numpy()[0], r.world.root_vel.numpy()[0], command.numpy()[0]
-            rows.append([(k + 1) / CONTROL_HZ, tf[0], tf[1], vel[5], cmd[2], _yaw(tf)])
+            rows.append([(k + 1) / CONTROL_HZ, tf[0], tf[1], vel[5], cmd[2], float(quat_yaw_np(tf[3:7]))])
     r.close()
     return np.asarray(rows)
 
@@ -100,9 +97,7 @@ def main() -> None:
         print(ctrl, json.dumps(out["controllers"][ctrl]), flush=True)
     out["wall_s"] = round(time.time() - t0, 1)
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(a.out).with_suffix(".tmp")
-    tmp.write_text(json.dumps(out, indent=1) + "\n")
-    tmp.replace(a.out)
+    atomic_write_text(Path(a.out), json.dumps(out, indent=1) + "\n")
     print("wrote", a.out)
 
 

@@ -203,13 +203,12 @@ def chase_command(px: float, py: float, p: CommandParams) -> wp.vec3:
     wz = wp.min(wp.min(p.k_yaw * ae, wp.sqrt(2.0 * p.yaw_brake * ae)), p.yaw_rate_max)
     if e < 0.0:
         wz = -wz
-    c = 0.0
-    if d > 0.0:
-        c = wp.max(px / d, 0.0)
-    u = wp.min(p.k_vx * d, p.vx_max) * c
-    vx = u * c
+    vx = 0.0
     vy = 0.0
     if d > 0.0:
+        c = wp.max(px / d, 0.0)
+        u = wp.min(p.k_vx * d, p.vx_max) * c
+        vx = u * c
         vy = wp.clamp(p.k_vy * u * py / d, -p.vy_max, p.vy_max)
     return wp.vec3(vx, vy, wz)
 

@@ -36,10 +36,15 @@ def _sweep_commands() -> tuple[np.ndarray, list[tuple[str, float]]]:
     return np.stack(rows), labels
 
 
+def quat_yaw_np(q: np.ndarray) -> np.ndarray:
+    """Heading of the body x axis about world z [rad] of ``(x, y, z, w)`` quaternions (..., 4)."""
+    x, y, z, w = np.moveaxis(np.asarray(q, dtype=np.float64), -1, 0)
+    return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
 def heading_velocity(state: dict) -> np.ndarray:
     """(vx, vy) in the heading frame and the yaw rate, (num_envs, 3), from World.numpy_state()."""
-    x, y, z, w = state["root_quat"].T
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    yaw = quat_yaw_np(state["root_quat"])
     v = state["root_linvel"]
     c, s = np.cos(yaw), np.sin(yaw)
     return np.stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1], state["root_angvel"][:, 2]], axis=1)
