@@ -7,6 +7,7 @@ over each terrain's height map, the push sweep) into ``--out``.
 
 from __future__ import annotations
 
+import json
 import os
 import shlex
 import sys
@@ -16,6 +17,7 @@ from pathlib import Path
 import typer
 
 from kresl_warp.cli.common import BadInput, check_device, fail
+from kresl_warp.config import atomic_write_text
 from kresl_warp.evaluation.plan import TIME_PER_TARGET
 
 
@@ -61,6 +63,20 @@ def _default_workers() -> int:
     return max(1, min((os.cpu_count() or 1) - 1, 15))
 
 
+MAX_AUTO_JOBS = 8
+"""Most processes the default ``--jobs`` starts (each holds about 1 GB: torch, Warp, a world)."""
+
+
+def default_jobs(device: str, num_units: int, video: bool) -> int:
+    """``--jobs`` when not given: on the CPU one process per core, so that the MPC runs (one core
+    each for a course's 16 QPs) and the kernel runs go side by side (the stairs: 699 s instead of
+    1034 s in one process on a 2-core machine); 1 on CUDA, where the four ``--together`` worlds
+    are launch-bound, and with ``--video``, which records in this process."""
+    if video or device.startswith("cuda"):
+        return 1
+    return max(1, min(os.cpu_count() or 1, num_units, MAX_AUTO_JOBS))
+
+
 def eval_cmd(
     terrain: str = typer.Option(None, "--terrain", help="tabletop|seesaw|sinusoidal|stairs|flat|all, or a "
                                 "comma-separated list (default all, or none with --pushes)"),
@@ -82,8 +98,11 @@ def eval_cmd(
     video: Path = typer.Option(None, "--video", help="Render one episode per controller to this .mp4"),
     push_stride: int = typer.Option(1, "--push-stride", help="Sweep pushes act in every Nth physics substep: "
                                     "1 = continuously for 0.3 s (SPEC), 5 = once per control step (PyBullet)"),
-    jobs: int = typer.Option(1, "--jobs", help="Run every world (see --together) as its own process, this "
-                             "many at a time (the MPC ones share --workers); 1: all in this process"),
+    jobs: int = typer.Option(None, "--jobs", help="Run every world (see --together) as its own process, this "
+                             "many at a time (the MPC ones share --workers); 1: all in this process. Default: "
+                             "one per core (at most 8) on CPU, 1 on CUDA or with --video"),
+    progress_file: Path = typer.Option(None, "--progress-file", hidden=True,
+                                       help="Also write the progress bars' state here (JSON; --jobs reads it)"),
     together: bool = typer.Option(None, "--together/--separate", help="One world for all terrains (and one "
                                   "for kernel and kernel+agent together), or one per terrain and controller. "
                                   "Default: together on CUDA (launch-bound), separate on CPU or with --video"),
@@ -104,7 +123,7 @@ def eval_cmd(
             raise BadInput(f"--time-per-target must be > 0, got {time_per_target}")
         if push_stride < 1:
             raise BadInput(f"--push-stride must be >= 1, got {push_stride}")
-        if jobs < 1:
+        if jobs is not None and jobs < 1:
             raise BadInput(f"--jobs must be >= 1, got {jobs}")
         if workers is not None and workers < 0:
             raise BadInput(f"--workers must be >= 0, got {workers}")
@@ -130,6 +149,8 @@ def eval_cmd(
             together = dev.startswith("cuda") and video is None
         if together and video is not None:
             raise BadInput("--video records one world per controller; drop --together")
+        if video is not None and jobs is not None and jobs > 1:
+            raise BadInput("--video records in this process; drop --jobs")
         import warp as wp
 
         tdev = str(wp.device_to_torch(dev))
@@ -163,6 +184,8 @@ def eval_cmd(
     t0 = time.time()
     results, sweep = [], None
     units = eval_units(list(terrains), ctrls, pushes, together)
+    if jobs is None:
+        jobs = default_jobs(dev, len(units), video is not None)
     if jobs > 1 and len(units) > 1:
         args = dict(push_stride=push_stride, episodes=episodes, attempts=attempts, time_per_target=time_per_target,
                     kernel=kernel, agent=agent if policy is not None else None, device=dev, seed=seed, sets=sets,
@@ -185,11 +208,18 @@ def eval_cmd(
         with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
                       TimeElapsedColumn(), console=console, transient=False) as bar:
             tasks: dict[str, int] = {}
+            state: dict[str, list[int]] = {}
+            written = [0.0]
 
             def progress(label: str, k: int, total: int) -> None:
                 if label not in tasks:
                     tasks[label] = bar.add_task(label, total=total)
                 bar.update(tasks[label], completed=k)
+                if progress_file is not None:
+                    state[label] = [k, total]
+                    if k >= total or time.time() - written[0] > 1.0:
+                        atomic_write_text(progress_file, json.dumps(state))
+                        written[0] = time.time()
 
             if terrains:
                 results = pr.evaluate_courses(terrains, ctrls, episodes=episodes, device=dev, seed=seed,
@@ -221,7 +251,6 @@ def eval_cmd(
         _print_table(f"push sweep: success per force [N] ({attempts} attempts)", header, rows, left=1)
         md.append("\n## Push sweep (success = target reached)\n\n" + pr.markdown_table(header, rows))
     pr.write_json(out / "eval.json", pr.json_ready(results, sweep, meta))
-    from kresl_warp.config import atomic_write_text
 
     atomic_write_text(out / "eval.md", "\n".join(md))
     if video is not None and results and results[0]["controllers"] and "recorder" in next(
@@ -282,8 +311,6 @@ def _fingerprint(path) -> str:
 
 def unit_stamp(cmd: list[str], args: dict, ctrl: str) -> str:
     """What a finished part must match to be kept: its command and the weights it used."""
-    import json
-
     weights = {}
     ctrls = ctrl.split(",")
     if ctrls != ["mpc"]:
@@ -315,7 +342,6 @@ def _run_parallel(units: list[tuple[str, str]], out: Path, jobs: int, workers: i
     ``eval.json`` and ``trajectories_*.npz``; writes the merged ``trajectories_*.npz`` into ``out``
     and removes the parts. A run cut short (a time limit) leaves its finished parts behind: the same
     command run again keeps them and runs only the rest."""
-    import json
     import shutil
     import subprocess
 
@@ -332,37 +358,68 @@ def _run_parallel(units: list[tuple[str, str]], out: Path, jobs: int, workers: i
         for npz in d.glob("trajectories_*.npz"):
             done[unit].setdefault("trajectories", {})[npz.stem[len("trajectories_"):]] = pr.load_trajectories(npz)
 
-    while pending or procs:
-        while pending and len(procs) < jobs:
-            unit = pending.pop(0)
-            name, ctrl = unit
-            d = part_dir(out, unit)
-            cmd = unit_command(unit, args, d)
-            # a part that an earlier, interrupted run finished with the same command and weights is kept
-            stamp = unit_stamp(cmd, args, ctrl)
-            if (d / "eval.json").exists() and (d / "unit.json").exists() and (d / "unit.json").read_text() == stamp:
-                read_part(unit, d)
-                console.print(f"kept {name} {ctrl} (finished by an earlier run)")
-                continue
-            if d.exists():
-                shutil.rmtree(d)
-            d.mkdir(parents=True, exist_ok=True)
-            (d / "unit.json").write_text(stamp)
-            log = open(d / "log.txt", "w")
-            full = [sys.executable, "-m", "kresl_warp.cli.app", *cmd, "--workers", str(share[unit])]
-            procs.append((unit, subprocess.Popen(full, stdout=log, stderr=subprocess.STDOUT), d, time.time()))
-            console.print(f"started {name} {ctrl}")
-        time.sleep(1.0 if procs else 0.0)
-        for item in list(procs):
-            unit, p, d, t_start = item
-            if p.poll() is None:
-                continue
-            procs.remove(item)
-            if p.returncode != 0:
-                tail = (d / "log.txt").read_text().strip().splitlines()[-1:] or ["(no output)"]
-                fail(f"eval of {unit[0]} {unit[1]} failed (exit {p.returncode}): {tail[0]}")
-            read_part(unit, d)
-            console.print(f"finished {unit[0]} {unit[1]} ({time.time() - t_start:.0f} s)")
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    def fraction(d: Path) -> float:
+        """How far a running part is: its progress bars (``--progress-file``) summed."""
+        try:
+            bars = json.loads((d / "progress.json").read_text()).values()
+            return sum(k for k, _ in bars) / max(sum(t for _, t in bars), 1)
+        except (OSError, ValueError, TypeError):
+            return 0.0
+
+    with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                  TimeElapsedColumn(), console=console, transient=False) as bar:
+        tasks = {u: bar.add_task(f"{u[0]} {u[1]}", total=1.0, start=False) for u in pending}
+        try:
+            while pending or procs:
+                while pending and len(procs) < jobs:
+                    unit = pending.pop(0)
+                    name, ctrl = unit
+                    d = part_dir(out, unit)
+                    cmd = unit_command(unit, args, d)
+                    # a part that an earlier, interrupted run finished with the same command and weights is kept
+                    stamp = unit_stamp(cmd, args, ctrl)
+                    if (d / "eval.json").exists() and (d / "unit.json").exists() \
+                            and (d / "unit.json").read_text() == stamp:
+                        read_part(unit, d)
+                        bar.update(tasks[unit], completed=1.0)
+                        bar.console.print(f"kept {name} {ctrl} (finished by an earlier run)")
+                        continue
+                    if d.exists():
+                        shutil.rmtree(d)
+                    d.mkdir(parents=True, exist_ok=True)
+                    (d / "unit.json").write_text(stamp)
+                    full = [sys.executable, "-m", "kresl_warp.cli.app", *cmd, "--workers", str(share[unit]),
+                            "--progress-file", str(d / "progress.json")]
+                    with open(d / "log.txt", "w") as log:
+                        procs.append((unit, subprocess.Popen(full, stdout=log, stderr=subprocess.STDOUT), d,
+                                      time.time()))
+                    bar.start_task(tasks[unit])
+                    bar.console.print(f"started {name} {ctrl}")
+                time.sleep(1.0 if procs else 0.0)
+                for item in list(procs):
+                    unit, p, d, t_start = item
+                    if p.poll() is None:
+                        bar.update(tasks[unit], completed=fraction(d))
+                        continue
+                    procs.remove(item)
+                    if p.returncode != 0:
+                        tail = (d / "log.txt").read_text().strip().splitlines()[-1:] or ["(no output)"]
+                        raise BadInput(f"eval of {unit[0]} {unit[1]} failed (exit {p.returncode}): {tail[0]}")
+                    read_part(unit, d)
+                    bar.update(tasks[unit], completed=1.0)
+                    bar.stop_task(tasks[unit])
+                    bar.console.print(f"finished {unit[0]} {unit[1]} ({time.time() - t_start:.0f} s)")
+        except (BadInput, KeyboardInterrupt) as exc:
+            for _, p, _, _ in procs:  # no part outlives the run
+                p.terminate()
+            for _, p, _, _ in procs:
+                p.wait()
+            if isinstance(exc, KeyboardInterrupt):
+                raise
+            bar.stop()
+            fail(str(exc))
     results, sweep = pr.merge_parts([done[u] for u in units])
     for r in results:
         pr.save_trajectories(r, out / f"trajectories_{r['terrain']}.npz")

@@ -80,7 +80,7 @@ def test_eval_together_matches_separate_worlds(tmp_path, monkeypatch):
     monkeypatch.chdir(ROOT)
     runner = CliRunner()
     common = ["eval", "--terrain", "stairs,seesaw", "--pushes", "--attempts", "1", "--controller", "all",
-              "--episodes", "2", "--time-per-target", "2.5", "--workers", "0", "--push-stride", "5"]
+              "--episodes", "2", "--time-per-target", "2.5", "--workers", "0", "--push-stride", "5", "--jobs", "1"]
     out = {}
     for mode in ("together", "separate"):
         r = runner.invoke(app, common + [f"--{mode}", "--out", str(tmp_path / mode)])
@@ -113,7 +113,7 @@ def test_eval_jobs_together_match_one_process(tmp_path, monkeypatch):
     runner = CliRunner()
     common = ["eval", "--terrain", "stairs,flat", "--controller", "all", "--episodes", "1",
               "--time-per-target", "0.5", "--workers", "0", "--together"]
-    for name, extra in (("one", []), ("jobs", ["--jobs", "2"])):
+    for name, extra in (("one", ["--jobs", "1"]), ("jobs", ["--jobs", "2"])):
         r = runner.invoke(app, common + extra + ["--out", str(tmp_path / name)])
         assert r.exit_code == 0, r.output
     a, b = (json.loads((tmp_path / n / "eval.json").read_text()) for n in ("one", "jobs"))

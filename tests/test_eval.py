@@ -189,6 +189,8 @@ def test_residual_env_follows_the_plan():
         (["--terrain", ","], "--terrain names nothing"),
         (["--controller", "mpc,pid"], "unknown controller 'pid'"),
         (["--terrain", "stairs", "--video", "x.mp4", "--together"], "--video records one world"),
+        (["--terrain", "stairs", "--video", "x.mp4", "--jobs", "2"], "--video records in this process"),
+        (["--terrain", "stairs", "--jobs", "0"], "--jobs must be >= 1"),
     ],
 )
 def test_eval_bad_input(args, needle, tmp_path, monkeypatch):
@@ -235,7 +237,7 @@ def test_eval_jobs_match_one_process(tmp_path, monkeypatch):
     common = ["eval", "--terrain", "flat", "--pushes", "--controller", "all", "--episodes", "2", "--attempts", "1",
               "--time-per-target", "0.5", "--workers", "0", "--push-stride", "5"]
     serial, parallel = tmp_path / "serial", tmp_path / "parallel"
-    r = runner.invoke(app, common + ["--out", str(serial)])
+    r = runner.invoke(app, common + ["--jobs", "1", "--out", str(serial)])
     assert r.exit_code == 0, r.output
     a = json.loads((serial / "eval.json").read_text())
     # as if an earlier --jobs run had been cut off: a finished kernel part with the same command and
@@ -282,6 +284,34 @@ def test_eval_jobs_match_one_process(tmp_path, monkeypatch):
     assert (parallel / "trajectories_flat.png").stat().st_size > 10_000
     assert (parallel / "push_sweep.png").stat().st_size > 10_000
     assert not (parallel / ".parts").exists()
+
+
+def test_progress_file_reports_every_bar_finished(tmp_path, monkeypatch):
+    """The hidden ``--progress-file`` (what a ``--jobs`` parent reads to draw its bars) holds each
+    progress bar as [done, total], every one of them full once the run has ended."""
+    monkeypatch.chdir(ROOT)
+    prog = tmp_path / "progress.json"
+    r = runner.invoke(app, ["eval", "--terrain", "flat", "--controller", "kernel", "--episodes", "1",
+                            "--time-per-target", "0.2", "--progress-file", str(prog), "--out", str(tmp_path / "e")])
+    assert r.exit_code == 0, r.output
+    bars = json.loads(prog.read_text())
+    assert len(bars) == 1 and all(k == total > 0 for k, total in bars.values()), bars
+
+
+def test_default_jobs_one_process_per_core_on_cpu(monkeypatch):
+    """Without --jobs, the CPU runs one world per core (at most 8, never more than there are worlds);
+    CUDA and --video stay in one process."""
+    import kresl_warp.cli.evaluate as ev
+
+    monkeypatch.setattr(ev.os, "cpu_count", lambda: 2)
+    assert ev.default_jobs("cpu", 3, video=False) == 2
+    assert ev.default_jobs("cpu", 1, video=False) == 1
+    assert ev.default_jobs("cpu", 3, video=True) == 1
+    assert ev.default_jobs("cuda:0", 4, video=False) == 1
+    monkeypatch.setattr(ev.os, "cpu_count", lambda: 64)
+    assert ev.default_jobs("cpu", 18, video=False) == ev.MAX_AUTO_JOBS == 8
+    monkeypatch.setattr(ev.os, "cpu_count", lambda: None)
+    assert ev.default_jobs("cpu", 3, video=False) == 1
 
 
 def test_jobs_give_mpc_parts_enough_qp_workers():
