@@ -63,6 +63,14 @@ def _default_workers() -> int:
     return max(1, min((os.cpu_count() or 1) - 1, 15))
 
 
+def progress_bars(console):
+    """The rich progress display of ``kresl eval``: one bar per world, with its elapsed time."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    return Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                    TimeElapsedColumn(), console=console, transient=False)
+
+
 MAX_AUTO_JOBS = 8
 """Most processes the default ``--jobs`` starts (each holds about 1 GB: torch, Warp, a world)."""
 
@@ -177,8 +185,6 @@ def eval_cmd(
         fail(str(exc))
 
     from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
     console = Console(stderr=True)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
@@ -205,8 +211,7 @@ def eval_cmd(
             except Exception as exc:  # no mp4 writer or no offscreen GL
                 fail(f"--video cannot render here: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}")
             recorders = {c: (lambda world: VideoRecorder(world, env=0)) for c in ctrls}
-        with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
-                      TimeElapsedColumn(), console=console, transient=False) as bar:
+        with progress_bars(console) as bar:
             tasks: dict[str, int] = {}
             state: dict[str, list[int]] = {}
             written = [0.0]
@@ -358,8 +363,6 @@ def _run_parallel(units: list[tuple[str, str]], out: Path, jobs: int, workers: i
         for npz in d.glob("trajectories_*.npz"):
             done[unit].setdefault("trajectories", {})[npz.stem[len("trajectories_"):]] = pr.load_trajectories(npz)
 
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
     def fraction(d: Path) -> float:
         """How far a running part is: its progress bars (``--progress-file``) summed."""
         try:
@@ -368,8 +371,7 @@ def _run_parallel(units: list[tuple[str, str]], out: Path, jobs: int, workers: i
         except (OSError, ValueError, TypeError):
             return 0.0
 
-    with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
-                  TimeElapsedColumn(), console=console, transient=False) as bar:
+    with progress_bars(console) as bar:
         tasks = {u: bar.add_task(f"{u[0]} {u[1]}", total=1.0, start=False) for u in pending}
         try:
             while pending or procs:
