@@ -75,14 +75,14 @@ MAX_AUTO_JOBS = 8
 """Most processes the default ``--jobs`` starts (each holds about 1 GB: torch, Warp, a world)."""
 
 
-def default_jobs(device: str, num_units: int, video: bool) -> int:
-    """``--jobs`` when not given: on the CPU one process per core, so that the MPC runs (one core
-    each for a course's 16 QPs) and the kernel runs go side by side (the stairs: 699 s instead of
-    1034 s in one process on a 2-core machine); 1 on CUDA, where the four ``--together`` worlds
-    are launch-bound, and with ``--video``, which records in this process."""
+def default_jobs(device: str, video: bool) -> int:
+    """``--jobs`` when not given: on the CPU one process per core (at most :data:`MAX_AUTO_JOBS`),
+    so that the MPC runs (one core each for a course's 16 QPs, split in episode shards by
+    :func:`shard_units`) and the kernel runs go side by side; 1 on CUDA, where the four
+    ``--together`` worlds are launch-bound, and with ``--video``, which records in this process."""
     if video or device.startswith("cuda"):
         return 1
-    return max(1, min(os.cpu_count() or 1, num_units, MAX_AUTO_JOBS))
+    return max(1, min(os.cpu_count() or 1, MAX_AUTO_JOBS))
 
 
 def eval_cmd(
@@ -109,6 +109,8 @@ def eval_cmd(
     jobs: int = typer.Option(None, "--jobs", help="Run every world (see --together) as its own process, this "
                              "many at a time (the MPC ones share --workers); 1: all in this process. Default: "
                              "one per core (at most 8) on CPU, 1 on CUDA or with --video"),
+    episode_range: str = typer.Option(None, "--episode-range", hidden=True,
+                                      help="FIRST:STOP: run only these episodes of every course (a --jobs shard)"),
     progress_file: Path = typer.Option(None, "--progress-file", hidden=True,
                                        help="Also write the progress bars' state here (JSON; --jobs reads it)"),
     together: bool = typer.Option(None, "--together/--separate", help="One world for all terrains (and one "
@@ -135,6 +137,7 @@ def eval_cmd(
             raise BadInput(f"--jobs must be >= 1, got {jobs}")
         if workers is not None and workers < 0:
             raise BadInput(f"--workers must be >= 0, got {workers}")
+        shard = None if episode_range is None else parse_episode_range(episode_range, episodes)
         ctrls = _parse_list(controller, CONTROLLERS, "controller")
         if terrain is None:
             terrain = None if pushes else "all"
@@ -191,12 +194,15 @@ def eval_cmd(
     results, sweep = [], None
     units = eval_units(list(terrains), ctrls, pushes, together)
     if jobs is None:
-        jobs = default_jobs(dev, len(units), video is not None)
-    if jobs > 1 and len(units) > 1:
-        args = dict(push_stride=push_stride, episodes=episodes, attempts=attempts, time_per_target=time_per_target,
-                    kernel=kernel, agent=agent if policy is not None else None, device=dev, seed=seed, sets=sets,
-                    together=together)
-        results, sweep = _run_parallel(units, out, min(jobs, len(units)), nworkers, args, console)
+        jobs = default_jobs(dev, video is not None)
+    args = dict(push_stride=push_stride, episodes=episodes, attempts=attempts, time_per_target=time_per_target,
+                kernel=kernel, agent=agent if policy is not None else None, device=dev, seed=seed, sets=sets,
+                together=together)
+    share = mpc_workers(units, nworkers, args)
+    parts = shard_units(units, share, jobs, episodes) if episode_range is None else units
+    if jobs > 1 and len(parts) > 1:
+        results, sweep = _run_parallel(parts, {p: share[p[:2]] for p in parts}, out, min(jobs, len(parts)), args,
+                                       console)
         for r in results:
             pr.save_png(pr.plot_trajectories, out / f"trajectories_{r['terrain']}.png", r, terrains[r["terrain"]])
         if sweep is not None:
@@ -230,7 +236,7 @@ def eval_cmd(
                 results = pr.evaluate_courses(terrains, ctrls, episodes=episodes, device=dev, seed=seed,
                                               time_per_target=time_per_target, kernel=prior, policy=policy,
                                               workers=nworkers, progress=progress, video_recorders=recorders,
-                                              together=together)
+                                              together=together, episode_range=shard)
             for r in results:
                 name = r["terrain"]
                 pr.save_png(pr.plot_trajectories, out / f"trajectories_{name}.png", r, terrains[name])
@@ -283,12 +289,13 @@ def _print_table(title: str, header: list[str], rows: list[list[str]], left: int
 
 def part_dir(out: Path, unit: tuple[str, str]) -> Path:
     """Where ``--jobs`` runs ``unit``, a (terrains or "pushes", controllers) pair of :func:`eval_units`."""
-    return out / ".parts" / f"{unit[0].replace(',', '-')}__{unit[1].replace('+', '_').replace(',', '-')}"
+    shard = f"__{unit[2].replace(':', '-')}" if len(unit) > 2 else ""
+    return out / ".parts" / f"{unit[0].replace(',', '-')}__{unit[1].replace('+', '_').replace(',', '-')}{shard}"
 
 
 def unit_command(unit: tuple[str, str], args: dict, d: Path) -> list[str]:
     """The ``kresl eval`` arguments (without ``--workers``) that run ``unit`` into ``d``."""
-    name, ctrl = unit
+    name, ctrl = unit[:2]
     cmd = ["eval", "--controller", ctrl, "--episodes", str(args["episodes"]), "--attempts", str(args["attempts"]),
            "--time-per-target", str(args["time_per_target"]), "--kernel", str(args["kernel"]),
            "--device", args["device"], "--seed", str(args["seed"]), "--out", str(d),
@@ -298,7 +305,44 @@ def unit_command(unit: tuple[str, str], args: dict, d: Path) -> list[str]:
         cmd += ["--agent", str(args["agent"])]
     for item in (args["sets"] or []) if name != "pushes" else []:
         cmd += ["--set", item]
+    if len(unit) > 2:
+        cmd += ["--episode-range", unit[2]]
     return cmd
+
+
+MIN_SHARD_EPISODES = 4
+"""Fewest episodes :func:`shard_units` puts in one shard of an MPC course run."""
+
+
+def shard_units(units: list[tuple], share: dict, jobs: int, episodes: int) -> list[tuple]:
+    """Split every MPC course run whose QPs stay in its own process (``share`` at most 1 worker, so
+    one core does all of its QPs) into up to ``jobs`` shards of consecutive episodes, each a unit
+    ``(terrains, "mpc", "first:stop")`` of at least :data:`MIN_SHARD_EPISODES` episodes. On a
+    2-core machine the stairs MPC (16 QPs of ~1.35 ms per 5 ms control step) is the longest run
+    by far: 658 s beside the kernel runs, against 293 s for each of two 8-episode halves on the
+    two cores (the whole stairs evaluation 667 -> 533 s). Other units pass."""
+    import numpy as np
+
+    out = []
+    for u in units:
+        k = min(jobs, episodes // MIN_SHARD_EPISODES)
+        if u[0] == "pushes" or u[1] != "mpc" or share.get(u, 0) > 1 or k < 2:
+            out.append(u)
+            continue
+        edges = np.linspace(0, episodes, k + 1).round().astype(int)
+        out += [(u[0], u[1], f"{a}:{b}") for a, b in zip(edges[:-1], edges[1:])]
+    return out
+
+
+def parse_episode_range(text: str, episodes: int) -> tuple[int, int]:
+    """``"first:stop"`` -> (first, stop), with 0 <= first < stop <= episodes."""
+    try:
+        first, stop = (int(x) for x in text.split(":"))
+    except ValueError:
+        raise BadInput(f"--episode-range must be FIRST:STOP, got {text!r}") from None
+    if not 0 <= first < stop <= episodes:
+        raise BadInput(f"--episode-range {text} is not within the {episodes} episodes")
+    return first, stop
 
 
 def _fingerprint(path) -> str:
@@ -338,9 +382,9 @@ def mpc_workers(units: list[tuple[str, str]], workers: int, args: dict) -> dict[
             for u in units}
 
 
-def _run_parallel(units: list[tuple[str, str]], out: Path, jobs: int, workers: int, args: dict,
-                  console) -> tuple[list, dict]:
-    """Run each unit, a (terrains or "pushes", controllers) pair, as its own ``kresl eval`` process,
+def _run_parallel(units: list[tuple], share: dict, out: Path, jobs: int, args: dict, console) -> tuple[list, dict]:
+    """Run each unit, a (terrains or "pushes", controllers) pair or an episode shard of one
+    (:func:`shard_units`), as its own ``kresl eval`` process with ``share[unit]`` QP workers,
     ``jobs`` at a time (the push sweep and MPC units, the longest, first), into
     :func:`part_dir`. Returns (terrain results with the controllers merged in
     ``units`` order, trajectories included, and the merged push sweep), read back from the parts'
@@ -353,12 +397,15 @@ def _run_parallel(units: list[tuple[str, str]], out: Path, jobs: int, workers: i
     from kresl_warp.evaluation import protocol as pr
 
     parts = out / ".parts"
-    share = mpc_workers(units, workers, args)
-    procs: list[tuple[tuple[str, str], subprocess.Popen, Path, float]] = []
+    # one torch thread per part: the parts already fill the cores, and torch's default of one thread
+    # per core in each of them oversubscribes (kernel and kernel+agent on the stairs side by side on
+    # 2 cores, 6 s per target: 71 s with the default, 47 s with one thread each)
+    env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
+    procs: list[tuple[tuple, subprocess.Popen, Path, float]] = []
     pending = sorted(units, key=lambda u: (u[0] != "pushes", u[1] != "mpc"))
-    done: dict[tuple[str, str], dict] = {}
+    done: dict[tuple, dict] = {}
 
-    def read_part(unit: tuple[str, str], d: Path) -> None:
+    def read_part(unit: tuple, d: Path) -> None:
         done[unit] = json.loads((d / "eval.json").read_text())
         for npz in d.glob("trajectories_*.npz"):
             done[unit].setdefault("trajectories", {})[npz.stem[len("trajectories_"):]] = pr.load_trajectories(npz)
@@ -372,12 +419,12 @@ def _run_parallel(units: list[tuple[str, str]], out: Path, jobs: int, workers: i
             return 0.0
 
     with progress_bars(console) as bar:
-        tasks = {u: bar.add_task(f"{u[0]} {u[1]}", total=1.0, start=False) for u in pending}
+        tasks = {u: bar.add_task(" ".join(u), total=1.0, start=False) for u in pending}
         try:
             while pending or procs:
                 while pending and len(procs) < jobs:
                     unit = pending.pop(0)
-                    name, ctrl = unit
+                    name, ctrl = unit[:2]
                     d = part_dir(out, unit)
                     cmd = unit_command(unit, args, d)
                     # a part that an earlier, interrupted run finished with the same command and weights is kept
@@ -386,19 +433,19 @@ def _run_parallel(units: list[tuple[str, str]], out: Path, jobs: int, workers: i
                             and (d / "unit.json").read_text() == stamp:
                         read_part(unit, d)
                         bar.update(tasks[unit], completed=1.0)
-                        bar.console.print(f"kept {name} {ctrl} (finished by an earlier run)")
+                        bar.console.print(f"kept {' '.join(unit)} (finished by an earlier run)")
                         continue
                     if d.exists():
                         shutil.rmtree(d)
                     d.mkdir(parents=True, exist_ok=True)
                     (d / "unit.json").write_text(stamp)
                     full = [sys.executable, "-m", "kresl_warp.cli.app", *cmd, "--workers", str(share[unit]),
-                            "--progress-file", str(d / "progress.json")]
+                            "--jobs", "1", "--progress-file", str(d / "progress.json")]
                     with open(d / "log.txt", "w") as log:
-                        procs.append((unit, subprocess.Popen(full, stdout=log, stderr=subprocess.STDOUT), d,
+                        procs.append((unit, subprocess.Popen(full, stdout=log, stderr=subprocess.STDOUT, env=env), d,
                                       time.time()))
                     bar.start_task(tasks[unit])
-                    bar.console.print(f"started {name} {ctrl}")
+                    bar.console.print(f"started {' '.join(unit)}")
                 time.sleep(1.0 if procs else 0.0)
                 for item in list(procs):
                     unit, p, d, t_start = item
@@ -408,11 +455,11 @@ def _run_parallel(units: list[tuple[str, str]], out: Path, jobs: int, workers: i
                     procs.remove(item)
                     if p.returncode != 0:
                         tail = (d / "log.txt").read_text().strip().splitlines()[-1:] or ["(no output)"]
-                        raise BadInput(f"eval of {unit[0]} {unit[1]} failed (exit {p.returncode}): {tail[0]}")
+                        raise BadInput(f"eval of {' '.join(unit)} failed (exit {p.returncode}): {tail[0]}")
                     read_part(unit, d)
                     bar.update(tasks[unit], completed=1.0)
                     bar.stop_task(tasks[unit])
-                    bar.console.print(f"finished {unit[0]} {unit[1]} ({time.time() - t_start:.0f} s)")
+                    bar.console.print(f"finished {' '.join(unit)} ({time.time() - t_start:.0f} s)")
         except (BadInput, KeyboardInterrupt) as exc:
             for _, p, _, _ in procs:  # no part outlives the run
                 p.terminate()

@@ -191,6 +191,8 @@ def test_residual_env_follows_the_plan():
         (["--terrain", "stairs", "--video", "x.mp4", "--together"], "--video records one world"),
         (["--terrain", "stairs", "--video", "x.mp4", "--jobs", "2"], "--video records in this process"),
         (["--terrain", "stairs", "--jobs", "0"], "--jobs must be >= 1"),
+        (["--terrain", "stairs", "--episode-range", "3:20"], "not within the 16 episodes"),
+        (["--terrain", "stairs", "--episode-range", "a"], "FIRST:STOP"),
     ],
 )
 def test_eval_bad_input(args, needle, tmp_path, monkeypatch):
@@ -286,6 +288,51 @@ def test_eval_jobs_match_one_process(tmp_path, monkeypatch):
     assert not (parallel / ".parts").exists()
 
 
+def test_mpc_shards_merge_into_the_one_process_run(tmp_path, monkeypatch):
+    """An MPC course run split into episode shards (``--jobs`` on a machine with one QP core per
+    run) gives the episodes, summary and per-episode paths of the same run in one process."""
+    import kresl_warp.cli.evaluate as ev
+
+    monkeypatch.chdir(ROOT)
+    monkeypatch.setattr(ev, "MIN_SHARD_EPISODES", 1)
+    common = ["eval", "--terrain", "stairs", "--controller", "mpc,kernel", "--episodes", "3",
+              "--time-per-target", "0.6", "--workers", "0"]
+    r = runner.invoke(app, common + ["--jobs", "1", "--out", str(tmp_path / "one")])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, common + ["--jobs", "3", "--out", str(tmp_path / "shards")])
+    assert r.exit_code == 0, r.output
+    assert all(f"started stairs mpc {k}:{k + 1}" in r.output for k in range(3)), r.output
+    a, b = (json.loads((tmp_path / n / "eval.json").read_text())["terrains"][0] for n in ("one", "shards"))
+    assert b["plan"] == a["plan"] and "episode_range" not in b and list(b["controllers"]) == ["mpc", "kernel"]
+    for c in ("mpc", "kernel"):
+        ea, eb = a["controllers"][c]["episodes"], b["controllers"][c]["episodes"]
+        assert ea["end"] == eb["end"] and ea["steps"] == eb["steps"]
+        np.testing.assert_allclose(eb["reward_per_step"], ea["reward_per_step"], rtol=1e-5)
+        sa, sb = a["controllers"][c]["summary"], b["controllers"][c]["summary"]
+        assert sb["episodes"] == 3 and sb["ends"] == sa["ends"]
+        np.testing.assert_allclose(sb["reward_per_step"], sa["reward_per_step"], rtol=1e-5, atol=1e-8)
+    from kresl_warp.evaluation.protocol import TRAJ_EVERY, load_trajectories
+
+    ta, tb = (load_trajectories(tmp_path / n / "trajectories_stairs.npz")["mpc"] for n in ("one", "shards"))
+    assert tb.shape[1] == 3
+    for e, steps in enumerate(a["controllers"]["mpc"]["episodes"]["steps"]):
+        t = steps // TRAJ_EVERY + 1
+        assert np.abs(ta[t - 1, e] - ta[0, e]).max() > 0.01  # it walked
+        np.testing.assert_allclose(tb[:t, e], ta[:t, e], atol=1e-5)
+
+
+def test_shard_units_split_only_single_core_mpc_runs():
+    from kresl_warp.cli.evaluate import shard_units
+
+    units = [("pushes", "mpc"), ("stairs", "mpc"), ("stairs", "kernel"), ("seesaw", "mpc")]
+    share = {("pushes", "mpc"): 1, ("stairs", "mpc"): 1, ("stairs", "kernel"): 0, ("seesaw", "mpc"): 4}
+    assert shard_units(units, share, jobs=2, episodes=16) == [
+        ("pushes", "mpc"), ("stairs", "mpc", "0:8"), ("stairs", "mpc", "8:16"), ("stairs", "kernel"), ("seesaw", "mpc")]
+    assert shard_units(units, share, jobs=3, episodes=10)[1:3] == [("stairs", "mpc", "0:5"), ("stairs", "mpc", "5:10")]
+    assert shard_units(units, share, jobs=1, episodes=16) == units
+    assert shard_units(units, share, jobs=4, episodes=7) == units  # 4 episodes at least per shard
+
+
 def test_progress_file_reports_every_bar_finished(tmp_path, monkeypatch):
     """The hidden ``--progress-file`` (what a ``--jobs`` parent reads to draw its bars) holds each
     progress bar as [done, total], every one of them full once the run has ended."""
@@ -299,19 +346,18 @@ def test_progress_file_reports_every_bar_finished(tmp_path, monkeypatch):
 
 
 def test_default_jobs_one_process_per_core_on_cpu(monkeypatch):
-    """Without --jobs, the CPU runs one world per core (at most 8, never more than there are worlds);
-    CUDA and --video stay in one process."""
+    """Without --jobs, the CPU runs one world per core (at most 8); CUDA and --video stay in one
+    process."""
     import kresl_warp.cli.evaluate as ev
 
     monkeypatch.setattr(ev.os, "cpu_count", lambda: 2)
-    assert ev.default_jobs("cpu", 3, video=False) == 2
-    assert ev.default_jobs("cpu", 1, video=False) == 1
-    assert ev.default_jobs("cpu", 3, video=True) == 1
-    assert ev.default_jobs("cuda:0", 4, video=False) == 1
+    assert ev.default_jobs("cpu", video=False) == 2
+    assert ev.default_jobs("cpu", video=True) == 1
+    assert ev.default_jobs("cuda:0", video=False) == 1
     monkeypatch.setattr(ev.os, "cpu_count", lambda: 64)
-    assert ev.default_jobs("cpu", 18, video=False) == ev.MAX_AUTO_JOBS == 8
+    assert ev.default_jobs("cpu", video=False) == ev.MAX_AUTO_JOBS == 8
     monkeypatch.setattr(ev.os, "cpu_count", lambda: None)
-    assert ev.default_jobs("cpu", 3, video=False) == 1
+    assert ev.default_jobs("cpu", video=False) == 1
 
 
 def test_jobs_give_mpc_parts_enough_qp_workers():

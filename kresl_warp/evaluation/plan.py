@@ -44,6 +44,10 @@ class EvalPlan:
     def num_targets(self) -> int:
         return int(self.targets.shape[1])
 
+    def subset(self, first: int, stop: int) -> "EvalPlan":
+        """Episodes ``first .. stop - 1`` of this plan (what one ``kresl eval --jobs`` shard runs)."""
+        return EvalPlan(self.starts[first:stop], self.targets[first:stop], self.start_index[first:stop])
+
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
         """``(starts, targets)`` as float32, the form :class:`~kresl_warp.envs.ResidualEnv` takes."""
         return self.starts.astype(np.float32), self.targets.astype(np.float32)

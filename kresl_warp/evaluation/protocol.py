@@ -147,7 +147,8 @@ def _controller_result(res: dict, traj: np.ndarray, sl: slice, origin: np.ndarra
 
 def evaluate_courses(terrains: dict, controllers: list[str], *, episodes: int, device: str, seed: int,
                      time_per_target: float, kernel, policy, workers: int = 0, progress: Progress | None = None,
-                     video_recorders: dict | None = None, together: bool = False) -> list[dict]:
+                     video_recorders: dict | None = None, together: bool = False,
+                     episode_range: tuple[int, int] | None = None) -> list[dict]:
     """All ``controllers`` on every terrain of ``terrains`` (name -> terrain object, ``None`` for the
     flat plane). With ``together``, every course sits in one world (a
     :class:`~kresl_warp.terrains.courses.CourseSet`) and ``kernel`` and ``kernel+agent`` share it
@@ -155,13 +156,20 @@ def evaluate_courses(terrains: dict, controllers: list[str], *, episodes: int, d
     terrain and controller, which is what a launch-bound GPU wants. Returns one
     :func:`evaluate_terrain` result per terrain, in order. ``video_recorders`` (optional, used
     without ``together``): controller -> a callable that makes a recorder for a runner's world;
-    the first terrain's episodes are recorded."""
+    the first terrain's episodes are recorded. ``episode_range`` ``(first, stop)``: run only those
+    episodes of the plan (one shard of a ``--jobs`` run; the result keeps the whole plan and says
+    which episodes its controllers hold, for :func:`merge_parts`)."""
     from kresl_warp.evaluation.runners import world_groups
 
-    plans = {n: protocol_plan(t, episodes, seed) for n, t in terrains.items()}
+    full = {n: protocol_plan(t, episodes, seed) for n, t in terrains.items()}
     out = {n: {"terrain": n, "episodes": episodes, "time_per_target": time_per_target,
-               "plan": {"starts": plans[n].starts.tolist(), "targets": plans[n].targets.tolist()},
+               "plan": {"starts": full[n].starts.tolist(), "targets": full[n].targets.tolist()},
                "controllers": {}} for n in terrains}
+    plans = full
+    if episode_range is not None:
+        plans = {n: p.subset(*episode_range) for n, p in full.items()}
+        for r in out.values():
+            r["episode_range"] = list(episode_range)
     episode_s = time_per_target * max(p.num_targets for p in plans.values()) + 10.0
     for names, world_terrain, origins in _layouts(terrains, plans, together):
         for group in world_groups(controllers, together):
@@ -330,8 +338,28 @@ def merge_parts(parts: list[dict]) -> tuple[list[dict], dict | None]:
                 c = dict(c)
                 trajs = part.get("trajectories", {}).get(r["terrain"], {})
                 c["trajectory"] = np.asarray(trajs.get(ctrl, np.zeros((0, 0, 2))))
+                if ctrl in into["controllers"]:  # the next shard of the same episodes: append
+                    c = _append_shard(into["controllers"][ctrl], c)
                 into["controllers"][ctrl] = c
+    for r in results:
+        r.pop("episode_range", None)
     return results, sweep
+
+
+def _append_shard(a: dict, b: dict) -> dict:
+    """Controller results of consecutive episode shards as one: episodes appended, the summary
+    recomputed, trajectories side by side (the shorter one held at its last point: a shard stops
+    recording once all of its episodes have ended)."""
+    episodes = {k: list(a["episodes"][k]) + list(b["episodes"][k]) for k in a["episodes"]}
+    ta, tb = np.asarray(a["trajectory"]), np.asarray(b["trajectory"])
+    if ta.size and tb.size:
+        t = max(len(ta), len(tb))
+        ta, tb = (np.concatenate([x, np.repeat(x[-1:], t - len(x), axis=0)]) for x in (ta, tb))
+        traj = np.concatenate([ta, tb], axis=1)
+    else:
+        traj = ta if ta.size else tb
+    return {"summary": summarize({k: np.asarray(v) for k, v in episodes.items()}), "episodes": episodes,
+            "trajectory": traj}
 
 
 def plot_trajectories(result: dict, terrain, path: Path) -> None:
