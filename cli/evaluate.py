@@ -323,13 +323,13 @@ def shard_units(units: list[tuple], share: dict, jobs: int, episodes: int) -> li
     two cores (the whole stairs evaluation 667 -> 533 s). Other units pass."""
     import numpy as np
 
+    k = min(jobs, episodes // MIN_SHARD_EPISODES)
+    edges = np.linspace(0, episodes, k + 1).round().astype(int)
     out = []
     for u in units:
-        k = min(jobs, episodes // MIN_SHARD_EPISODES)
         if u[0] == "pushes" or u[1] != "mpc" or share.get(u, 0) > 1 or k < 2:
             out.append(u)
             continue
-        edges = np.linspace(0, episodes, k + 1).round().astype(int)
         out += [(u[0], u[1], f"{a}:{b}") for a, b in zip(edges[:-1], edges[1:])]
     return out
 

@@ -157,19 +157,15 @@ def evaluate_courses(terrains: dict, controllers: list[str], *, episodes: int, d
     :func:`evaluate_terrain` result per terrain, in order. ``video_recorders`` (optional, used
     without ``together``): controller -> a callable that makes a recorder for a runner's world;
     the first terrain's episodes are recorded. ``episode_range`` ``(first, stop)``: run only those
-    episodes of the plan (one shard of a ``--jobs`` run; the result keeps the whole plan and says
-    which episodes its controllers hold, for :func:`merge_parts`)."""
+    episodes of the plan (one shard of a ``--jobs`` run; the result keeps the whole plan, and
+    :func:`merge_parts` appends the shards' episodes in order)."""
     from kresl_warp.evaluation.runners import world_groups
 
     full = {n: protocol_plan(t, episodes, seed) for n, t in terrains.items()}
     out = {n: {"terrain": n, "episodes": episodes, "time_per_target": time_per_target,
                "plan": {"starts": full[n].starts.tolist(), "targets": full[n].targets.tolist()},
                "controllers": {}} for n in terrains}
-    plans = full
-    if episode_range is not None:
-        plans = {n: p.subset(*episode_range) for n, p in full.items()}
-        for r in out.values():
-            r["episode_range"] = list(episode_range)
+    plans = full if episode_range is None else {n: p.subset(*episode_range) for n, p in full.items()}
     episode_s = time_per_target * max(p.num_targets for p in plans.values()) + 10.0
     for names, world_terrain, origins in _layouts(terrains, plans, together):
         for group in world_groups(controllers, together):
@@ -341,8 +337,6 @@ def merge_parts(parts: list[dict]) -> tuple[list[dict], dict | None]:
                 if ctrl in into["controllers"]:  # the next shard of the same episodes: append
                     c = _append_shard(into["controllers"][ctrl], c)
                 into["controllers"][ctrl] = c
-    for r in results:
-        r.pop("episode_range", None)
     return results, sweep
 
 
