@@ -565,6 +565,36 @@ class World:
         return float(sum(m for m, lbl in zip(t.body_mass, t.body_label) if "/trunk" in lbl))
 
 
+class LaunchGraph:
+    """Replays a function that only launches kernels as one captured graph (CUDA graph on GPU,
+    Warp's CPU capture on CPU): a control step's small kernels outside the World's own graph
+    (the MPC's QP packing, the evaluation's termination and reward) then cost one replay instead
+    of a Python launch each.
+
+    The first call with a ``key`` runs ``fn`` plainly (compiling its kernels, with its effect) and
+    captures it for that key (capturing executes nothing); later calls replay. ``fn`` must not read
+    from the host, allocate, or launch anything but kernels on fixed arrays; ``key`` tells apart
+    variants of ``fn`` (e.g. a Python flag it branches on). ``use_graph=False`` always runs ``fn``.
+    """
+
+    def __init__(self, fn: Callable[[], None], device, use_graph: bool = True):
+        self.fn = fn
+        self.device = device
+        self.use_graph = bool(use_graph)
+        self._graphs: dict = {}
+
+    def __call__(self, key=None) -> None:
+        graph = self._graphs.get(key)
+        if graph is not None:
+            wp.capture_launch(graph)
+            return
+        self.fn()
+        if self.use_graph:
+            with wp.ScopedCapture(device=self.device, force_module_load=False) as cap:
+                self.fn()
+            self._graphs[key] = cap.graph
+
+
 def _view(base: wp.array, dtype, shape: tuple, strides: tuple, offset_bytes: int) -> wp.array:
     """A strided Warp view into ``base`` (no copy); the view keeps ``base`` alive."""
     v = wp.array(ptr=base.ptr + offset_bytes, dtype=dtype, shape=shape, strides=strides, device=base.device)

@@ -22,6 +22,7 @@ from kresl_warp.config import PushConfig, SimConfig
 from kresl_warp.envs import episode as ep
 from kresl_warp.envs.config import ResidualEnvConfig
 from kresl_warp.kernels.reward import NUM_TERMS, reward_kernel, reward_params
+from kresl_warp.sim import LaunchGraph
 
 CONTROLLERS = ("mpc", "kernel", "kernel+agent")
 """Names accepted by ``kresl eval --controller``."""
@@ -108,6 +109,8 @@ class MPCRunner:
         self._d_min = float(cfg.command.d_min)
         self.blown_up = w.blown_up
         self._end = None
+        self._score = LaunchGraph(self._score_launches, d, w.cfg.use_graph)
+        """Fall test, reward and next target after each step, as one captured graph."""
 
     def watch(self, end: wp.array) -> None:
         """Solve QPs only for envs whose ``end`` flag (an
@@ -116,8 +119,11 @@ class MPCRunner:
         self._end = end
 
     def step(self) -> None:
-        w, n, d, f = self.world, self.world.num_envs, self.world.device, self._fall
         self.expert.step(active=None if self._end is None else self._end.numpy() == 0)
+        self._score()
+
+    def _score_launches(self) -> None:
+        w, n, d, f = self.world, self.world.num_envs, self.world.device, self._fall
         wp.launch(
             ep.termination_kernel, dim=n,
             inputs=[w.root_tf, w.joint_pos, w.body_contact, w.blown_up, self.target, self._d_min,

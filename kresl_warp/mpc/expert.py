@@ -3,7 +3,8 @@
 Per 200 Hz control step:
 
 1. device — command generator (chasing each env's target), gait generator, and
-   :data:`~kresl_warp.mpc.swing.mpc_pack_kernel` gathering the QP inputs into one array;
+   :data:`~kresl_warp.mpc.swing.mpc_pack_kernel` gathering the QP inputs into one array
+   (replayed as one captured graph, :class:`~kresl_warp.sim.LaunchGraph`);
 2. host — one copy of that array; :func:`~kresl_warp.mpc.stance_forces` for every env, split
    over a pool of worker processes (one PIQP solver per worker and problem shape);
 3. device — the forces are copied back and the World's captured step runs
@@ -30,6 +31,7 @@ from kresl_warp.locomotion import CommandGait
 from kresl_warp.mpc import swing as sw
 from kresl_warp.mpc.convex_mpc import stance_forces
 from kresl_warp.mpc.rigid_body import a1_rigid_body
+from kresl_warp.sim import LaunchGraph
 
 DEFAULT_STEP_HEIGHT = 0.10
 DEFAULT_RIDE_HEIGHT = 0.24
@@ -125,6 +127,8 @@ class MPCExpert:
         self.com = wp.vec3(*a1_rigid_body().com.tolist())
         self.qp = QPPool(workers)
         world.control_hooks.append(self._hook)
+        self._pre_graph = LaunchGraph(self._pre, d, world.cfg.use_graph)
+        self._post_graph = LaunchGraph(self._post, d, world.cfg.use_graph)
 
     # the command/gait state, for readers of the expert
     command = property(lambda self: self.cg.command)
@@ -179,7 +183,7 @@ class MPCExpert:
     def step(self, active: np.ndarray | None = None) -> np.ndarray:
         """One control step; returns the packed QP inputs (host copy) it acted on. ``active``
         (optional, (num_envs,) bool): solve only these envs' QPs; the others get no stance force."""
-        self._pre()
+        self._pre_graph(self.cg.chase)
         pack = self.pack.numpy().copy()  # on cpu, .numpy() aliases the device array
         if active is None or active.all():
             forces = self.qp(pack)
@@ -190,7 +194,7 @@ class MPCExpert:
                 forces[idx] = self.qp(pack[idx])
         self.forces.assign(forces.astype(np.float32))
         self.world.step()
-        self._post()
+        self._post_graph()
         return pack
 
     def close(self) -> None:
