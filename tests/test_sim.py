@@ -91,3 +91,32 @@ def test_reset_mask_and_blowup_recovery(device):
     assert np.allclose(s["root_pos"][2], [1.0, 2.0, 0.3], atol=1e-6)
     assert np.allclose(s["root_quat"][2], [0, 0, np.sin(0.5), np.cos(0.5)], atol=1e-6)
     assert abs(s["root_pos"][0, 2] - 0.3) > 0.01  # env 0 kept standing where it was
+
+
+@wp.kernel
+def _affine_kernel(a: wp.array[float], scale: float, shift: float):
+    i = wp.tid()
+    a[i] = scale * a[i] + shift
+
+
+@pytest.mark.parametrize("use_graph", [True, False])
+def test_launch_graph_replays_each_variant_once_per_call(device, use_graph):
+    """x <- 2x + 1 per call (key "a") or x <- x - 3 (key "b"): after the sequence the values equal
+    the recurrence evaluated by hand, so the first call runs once (not twice) and each key replays
+    its own variant."""
+    from kresl_warp.sim import LaunchGraph
+
+    a = wp.array(np.arange(4, dtype=np.float32), dtype=float, device=device)
+    variant = {"key": "a"}
+
+    def fn():
+        scale, shift = (2.0, 1.0) if variant["key"] == "a" else (1.0, -3.0)
+        wp.launch(_affine_kernel, dim=4, inputs=[a, scale, shift], device=device)
+
+    graph = LaunchGraph(fn, device, use_graph)
+    x = np.arange(4, dtype=np.float64)
+    for key in ["a", "a", "b", "a", "b", "b"]:
+        variant["key"] = key
+        graph(key)
+        x = 2 * x + 1 if key == "a" else x - 3
+    np.testing.assert_array_equal(a.numpy(), x)
