@@ -9,7 +9,8 @@
 #   bgcollect           starts (setsid, in the background) the 500-target trot and ext collections, 7 workers each
 #   mixbench            bare `kresl bench` on the training ground at the trainbench sizes (TB_SIZES)
 #   trainbench          training throughput (sim + PPO) at 16384 and 4096 envs, nothing else running
-#   train               `kresl train --preset fast` at 4096 envs for TRAIN_MINUTES (default 4)
+#   train               `kresl train --preset fast` at 4096 envs for TRAIN_MINUTES (default 3); TRAIN_INIT=POLICY starts
+#                       the actor from a policy file (e.g. kresl_warp/pretrained/agent.pt) instead of from scratch
 #   trainpaper          `kresl train --preset paper` for TRAIN_MINUTES at PAPER_ENVS (default 2048), for the
 #                       learning-curve comparison with the fast preset
 #   train2gpu           (2-GPU machine) `kresl train --gpus 2` and a 1-GPU run at the same per-GPU env
@@ -88,7 +89,7 @@ for stage in "$@"; do
       log train
       # SIGINT at the time-out: the trainer saves a checkpoint and exports as at the end
       timeout -s INT -k 40 ${TRAIN_TIMEOUT:-420} kresl train --kernel kresl_warp/pretrained/kernel_base.pt --envs ${TRAIN_ENVS:-4096} \
-        --steps 200M --minutes ${TRAIN_MINUTES:-3} \
+        --steps 200M --minutes ${TRAIN_MINUTES:-3} ${TRAIN_INIT:+--init "$TRAIN_INIT"} \
         --device cuda:0 --seed 0 --push-stride ${PUSH_STRIDE:-5} --out /tmp/train4k 2>&1 | tee /tmp/train4k.log | grep -E "^it|preset|done" | awk 'NR%10==1' | tail -40 \
         | tee "$OUT/train4k.txt"
       tail -n 15 /tmp/train4k.log > "$OUT/train4k_tail.txt"

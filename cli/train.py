@@ -53,6 +53,9 @@ def train(
     seed: int = typer.Option(None, "--seed", help="Random seed (default 0)"),
     out: Path = typer.Option(..., "--out", help="Run directory (new or empty; or an existing run with --resume)"),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its checkpoint"),
+    init: Path = typer.Option(None, "--init", help="Start the actor from this policy file or training checkpoint "
+                              "(same preset architecture; critic and optimizer fresh), e.g. to train a shipped "
+                              "agent on"),
     preset: str = typer.Option(None, "--preset", help="paper (the SPEC's PPO numbers) or fast (GPU-scaled); "
                                "default fast"),
     terrain: str = typer.Option(None, "--terrain", help="Training terrain (default training_mix)"),
@@ -98,6 +101,8 @@ def train(
 
             if not torch.cuda.is_available():
                 raise BadInput(f"torch on this machine has no CUDA, so --device {dev} cannot run the policy")
+        if init is not None and resume:
+            raise BadInput("--init starts a new run from a policy; --resume continues a run's own weights, not both")
         tr.check_run_dir(out, resume)
         if resume:
             cfg = tr.load_train_config(out / tr.CONFIG)
@@ -115,6 +120,8 @@ def train(
                 raise BadInput("--kernel is required (the frozen kernel file)")
             cfg = tr.preset_config(preset or "fast", num_envs=envs, device=dev, seed=seed or 0,
                                    total_steps=total or 20_000_000, terrain=terrain or "training_mix")
+            if init is not None:
+                cfg.init_policy = str(tr.check_init_policy(init, cfg).resolve())
         import warp as wp
 
         from kresl_warp.envs.prior import load_prior
@@ -132,6 +139,7 @@ def train(
              "--device", dev, "--seed", str(cfg.seed), "--out", str(out), "--preset", cfg.preset,
              "--terrain", cfg.env.terrain] + (["--resume"] if resume else []) + (
                  ["--minutes", str(minutes)] if minutes is not None else []) + (
+                 ["--init", cfg.init_policy] if cfg.init_policy and not resume else []) + (
                  ["--push-stride", str(push_stride)] if push_stride is not None else [])
     typer.echo(tr.config_summary(cfg), err=True)
     trainer = tr.Trainer(cfg, out, prior, resume=resume, command=shlex.join(words),

@@ -143,6 +143,11 @@ class TrainConfig:
     """Fewest finished episodes in a window for it to count toward ``best_policy.pt``."""
     kernel: str = ""
     """The frozen kernel's file."""
+    init_policy: str = ""
+    """Actor weights the run starts from (``--init``: a policy file or a training checkpoint whose
+    actor has this run's architecture), e.g. to train a shipped agent on under a changed command
+    generator or terrain; the critic and the optimizer start fresh. Empty: a new actor (rsl-rl's
+    init, last layer scaled by ``ppo.output_gain``)."""
     ppo: PPOConfig = field(default_factory=PPOConfig)
     env: ResidualEnvConfig = field(default_factory=ResidualEnvConfig)
 
@@ -333,6 +338,24 @@ def _load_weights(path: Path, device: str) -> dict:
     return obj
 
 
+def policy_state(path: str | os.PathLike, device: str = "cpu") -> tuple[dict, dict, Path]:
+    """(rsl-rl config, actor state dict, file) of a ``kresl train`` checkpoint (``checkpoint.pt`` or
+    its run directory) or of a slim policy file, loaded with ``weights_only=True``."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / CHECKPOINT
+    ckpt = _load_weights(path, device)
+    state = ckpt["actor_state_dict"] if ckpt["format"] == POLICY_KIND else ckpt["alg"]["actor_state_dict"]
+    return ckpt["rsl_rl_cfg"], state, path
+
+
+def _load_actor_state(actor, state: dict, path: Path) -> None:
+    try:
+        actor.load_state_dict(state)
+    except RuntimeError as exc:
+        raise BadInput(f"{path}: actor weights do not match its config ({str(exc).splitlines()[0]})") from None
+
+
 def load_policy(path: str | os.PathLike, device: str = "cpu"):
     """The actor of a ``kresl train`` checkpoint (``checkpoint.pt`` or its run directory) or of a
     slim policy file (:func:`save_policy`), in eval mode. Loaded with ``weights_only=True``.
@@ -342,28 +365,32 @@ def load_policy(path: str | os.PathLike, device: str = "cpu"):
     """
     from kresl_warp.envs.observation import OBS_DIM
 
-    path = Path(path)
-    if path.is_dir():
-        path = path / CHECKPOINT
-    ckpt = _load_weights(path, device)
-    state = ckpt["actor_state_dict"] if ckpt["format"] == POLICY_KIND else ckpt["alg"]["actor_state_dict"]
-    actor = build_actor(ckpt["rsl_rl_cfg"], OBS_DIM, 12, device)
-    try:
-        actor.load_state_dict(state)
-    except RuntimeError as exc:
-        raise BadInput(f"{path}: actor weights do not match its config ({str(exc).splitlines()[0]})") from None
+    rsl_cfg, state, path = policy_state(path, device)
+    actor = build_actor(rsl_cfg, OBS_DIM, 12, device)
+    _load_actor_state(actor, state, path)
     return actor.eval()
+
+
+ACTOR_SHAPE_KEYS = ("class_name", "hidden_dims", "activation", "obs_normalization")
+"""The actor settings a ``--init`` policy must share with the run (the initial std may differ)."""
+
+
+def check_init_policy(path: str | os.PathLike, cfg: TrainConfig) -> Path:
+    """The file of a ``--init`` policy whose actor fits ``cfg``'s; else one-line :class:`BadInput`."""
+    rsl_cfg, _, path = policy_state(path)
+    have, want = rsl_cfg.get("actor", {}), rsl_rl_config(cfg)["actor"]
+    diff = [k for k in ACTOR_SHAPE_KEYS if have.get(k) != want[k]]
+    if diff:
+        shown = ", ".join(f"{k} {have.get(k)} (the run: {want[k]})" for k in diff)
+        raise BadInput(f"--init: the actor in {path} differs from the {cfg.preset} preset's: {shown}")
+    return path
 
 
 def save_policy(checkpoint: str | os.PathLike, dst: str | os.PathLike, meta: dict | None = None) -> Path:
     """Write the actor of a training checkpoint as a slim policy file (no optimizer, no critic),
     atomically. Returns ``dst``."""
-    src = Path(checkpoint)
-    if src.is_dir():
-        src = src / CHECKPOINT
-    ckpt = _load_weights(src, "cpu")
-    state = ckpt["alg"]["actor_state_dict"] if ckpt["format"] == RUN_KIND else ckpt["actor_state_dict"]
-    return _write_policy(dst, ckpt["rsl_rl_cfg"], state, meta)
+    rsl_cfg, state, _ = policy_state(checkpoint)
+    return _write_policy(dst, rsl_cfg, state, meta)
 
 
 def _write_policy(dst: str | os.PathLike, rsl_rl_cfg: dict, actor_state: dict, meta: dict | None) -> Path:
@@ -632,6 +659,10 @@ class Trainer:
         self.alg = self.runner.alg
         self.distributed = bool(getattr(self.runner, "is_distributed", False))
         """Several torchrun processes: rsl-rl-lib averages the gradients over them (NCCL)."""
+        if self.cfg.init_policy and not self.resume:
+            _, state, path = policy_state(self.cfg.init_policy, self.env.device)
+            _load_actor_state(self.alg.actor, state, path)
+            return
         gain = float(self.cfg.ppo.output_gain)
         if gain != 1.0 and not self.resume:
             last = [m for m in self.alg.actor.modules() if isinstance(m, torch.nn.Linear)][-1]

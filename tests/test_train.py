@@ -3,6 +3,7 @@ a few PPO iterations with 8 envs on the CPU, Ctrl-C, --resume, ONNX/TorchScript 
 
 from __future__ import annotations
 
+import copy
 import csv
 import io
 import json
@@ -314,3 +315,47 @@ def test_best_policy_is_the_actor_at_the_best_success_window(tmp_path):
     assert trainer.best_success == pytest.approx(0.75)
     policy = load_policy(tmp_path / BEST_POLICY)
     assert float(policy.mlp[0].bias[0].detach()) == 5.0
+
+
+def test_init_starts_the_actor_from_a_policy_file(tmp_path, kernel_file):
+    """``--init``: the new run's actor gives the policy file's actions before any update (a fresh
+    run's does not), the run records the file in train.json and command.txt, and a missing file, an
+    actor of another architecture, or --init with --resume are refused in one line."""
+    from kresl_warp.train import _write_policy, build_actor
+
+    cfg = _small_config(kernel_file, iterations=1)
+    rcfg = rsl_rl_config(cfg)
+    actor = build_actor(rcfg, 54, 12)
+    with torch.no_grad():
+        for p in actor.parameters():
+            p.normal_(0.0, 0.3)  # far from a fresh init (whose last layer is scaled by 0.01)
+    src = _write_policy(tmp_path / "agent.pt", rcfg, actor.state_dict(), {})
+    obs = TensorDict({"policy": torch.randn(7, 54)}, batch_size=[7])
+    with torch.no_grad():
+        want = load_policy(src)(obs)
+    for init, same in ((str(src), True), ("", False)):
+        cfg.init_policy = init
+        trainer = Trainer(cfg, tmp_path / f"run{int(same)}", NominalPrior())
+        trainer._build()
+        with torch.no_grad():
+            got = copy.deepcopy(trainer.alg.get_policy()).eval()(obs)
+        assert torch.allclose(got, want) == same
+
+    base = ["train", "--kernel", str(kernel_file), "--device", "cpu", "--preset", "fast", "--terrain", "flat",
+            "--envs", "8", "--steps", "100"]
+    out = tmp_path / "cli"
+    r = runner.invoke(app, [*base, "--init", str(src), "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert json.loads((out / "train.json").read_text())["train"]["init_policy"] == str(src.resolve())
+    assert f"--init {src.resolve()}" in (out / "command.txt").read_text()
+
+    paper = preset_config("paper", num_envs=8)
+    other = _write_policy(tmp_path / "paper.pt", rsl_rl_config(paper), build_actor(rsl_rl_config(paper), 54, 12)
+                          .state_dict(), {})
+    for args, needle in (([str(tmp_path / "missing.pt")], "does not exist"),
+                         ([str(other)], "differs from the fast preset's"),
+                         ([str(src), "--resume"], "not both")):
+        bad = tmp_path / "bad"
+        r = runner.invoke(app, [*base, "--out", str(bad), "--init", *args])
+        _one_line_error(r, needle)
+        assert not bad.exists()
