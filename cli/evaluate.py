@@ -385,7 +385,7 @@ def mpc_workers(units: list[tuple[str, str]], workers: int, args: dict) -> dict[
 def _run_parallel(units: list[tuple], share: dict, out: Path, jobs: int, args: dict, console) -> tuple[list, dict]:
     """Run each unit, a (terrains or "pushes", controllers) pair or an episode shard of one
     (:func:`shard_units`), as its own ``kresl eval`` process with ``share[unit]`` QP workers,
-    ``jobs`` at a time (the push sweep and MPC units, the longest, first), into
+    ``jobs`` at a time (the push sweep, the MPC units and the agent's, the longest, first), into
     :func:`part_dir`. Returns (terrain results with the controllers merged in
     ``units`` order, trajectories included, and the merged push sweep), read back from the parts'
     ``eval.json`` and ``trajectories_*.npz``; writes the merged ``trajectories_*.npz`` into ``out``
@@ -402,7 +402,9 @@ def _run_parallel(units: list[tuple], share: dict, out: Path, jobs: int, args: d
     # 2 cores, 6 s per target: 71 s with the default, 47 s with one thread each)
     env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
     procs: list[tuple[tuple, subprocess.Popen, Path, float]] = []
-    pending = sorted(units, key=lambda u: (u[0] != "pushes", u[1] != "mpc"))
+    # longest first: the push sweep, the MPC, then the agent's runs (the policy on top of the kernel,
+    # and fewer early falls: 191 s against the kernel's 78 s on the stairs)
+    pending = sorted(units, key=lambda u: (u[0] != "pushes", u[1] != "mpc", "kernel+agent" not in u[1].split(",")))
     done: dict[tuple, dict] = {}
 
     def read_part(unit: tuple, d: Path) -> None:
