@@ -324,10 +324,12 @@ def shard_units(units: list[tuple], share: dict, jobs: int, episodes: int) -> li
     import numpy as np
 
     k = min(jobs, episodes // MIN_SHARD_EPISODES)
+    if k < 2:
+        return list(units)
     edges = np.linspace(0, episodes, k + 1).round().astype(int)
     out = []
     for u in units:
-        if u[0] == "pushes" or u[1] != "mpc" or share.get(u, 0) > 1 or k < 2:
+        if u[0] == "pushes" or u[1] != "mpc" or share.get(u, 0) > 1:
             out.append(u)
             continue
         out += [(u[0], u[1], f"{a}:{b}") for a, b in zip(edges[:-1], edges[1:])]

@@ -659,12 +659,14 @@ class Trainer:
         self.alg = self.runner.alg
         self.distributed = bool(getattr(self.runner, "is_distributed", False))
         """Several torchrun processes: rsl-rl-lib averages the gradients over them (NCCL)."""
-        if self.cfg.init_policy and not self.resume:
+        if self.resume:  # the checkpoint's weights come next
+            return
+        if self.cfg.init_policy:
             _, state, path = policy_state(self.cfg.init_policy, self.env.device)
             _load_actor_state(self.alg.actor, state, path)
             return
         gain = float(self.cfg.ppo.output_gain)
-        if gain != 1.0 and not self.resume:
+        if gain != 1.0:
             last = [m for m in self.alg.actor.modules() if isinstance(m, torch.nn.Linear)][-1]
             with torch.no_grad():
                 last.weight.mul_(gain)

@@ -238,13 +238,11 @@ class ResidualEnv(VecEnv):
     def _capture(self) -> None:
         """Capture the world's control step and the post step (kernels compiled by a plain run
         first); :meth:`reset` afterwards undoes the warm-up runs."""
+        from kresl_warp.sim import LaunchGraph
+
         self.world.capture()
-        self._post_graph = None
-        self._post_launches()
-        if self.world.cfg.use_graph:
-            with wp.ScopedCapture(device=self.wp_device, force_module_load=False) as cap:
-                self._post_launches()
-            self._post_graph = cap.graph
+        self._post = LaunchGraph(self._post_launches, self.wp_device, self.world.cfg.use_graph)
+        self._post()
 
     # ------------------------------------------------------------------ launches
     def _control_hook(self) -> None:
@@ -359,10 +357,7 @@ class ResidualEnv(VecEnv):
                 feet = self.prior(self._v_cmd_t, self._yaw_cmd_t, self._phase_t, self._step_h_t, self._ride_h_t)
                 self._prior_feet_t.copy_(feet)
             self.world.step()
-            if self._post_graph is not None:
-                wp.capture_launch(self._post_graph)
-            else:
-                self._post_launches()
+            self._post()
             out = (self._obs_t.clone(), self._reward_t.clone(), self._done_t.clone(), self._timeout_t.clone())
             self._hand_over(caller, actions, *out)
             return self._wrap(out[0]), out[1], out[2], {"time_outs": out[3]}
