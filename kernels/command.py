@@ -7,33 +7,38 @@ inside the 200 Hz control step but only changes the command every ``decimation``
 most ``max_delta`` (0.005) per update. Clamps: |vx| <= 0.5 m/s, |vy| <= 0.2 m/s,
 |yaw rate| <= pi/4 rad/s. A target counts as reached when the planar distance <= d_min (0.5 m).
 
-Chase law (desired command, before rate limiting). With the target ``(px, py)`` expressed in the
-heading frame, ``d = |(px, py)|`` and the heading error ``e = atan2(py, px)`` in (-pi, pi]:
+Chase law (desired command, before rate limiting; gains are fields of ``CommandConfig``). The
+robot walks the *line* from the previous target (the episode's start for the first) to the
+current one. With the target ``(px, py)`` in the heading frame, ``d = |(px, py)|``, the
+cross-track error ``x`` (signed distance of the base from the line, left positive) and the line's
+left normal ``n``:
 
-    yaw_rate* = sign(e) * min(k_yaw |e|,  sqrt(2 yaw_brake |e|),  yaw_rate_max)
-    c         = max(cos e, 0)                   (0 once the target is abeam)
-    u         = min(k_vx d, vx_max) * c         (planar speed toward the target)
-    vx*       = u * c = u cos e                 (never negative: turn, don't back away)
-    vy*       = clamp(k_vy u sin e, +-vy_max)
+    aim       = (px, py) / d + clamp(-k_cross x, +-cross_max) n      (toward the target, tilted
+                                                                      back onto the line)
+    e         = atan2(aim_y, aim_x)                                  (heading error of the aim)
+    yaw_rate* = sign(e) * min(k_yaw |e|,  sqrt(2 b |e|),  yaw_rate_max)
+    u         = min(k_vx d, vx_max, sqrt(arrive_speed^2 + 2 a (d - d_min)))
+                * clamp(1 - |e| / turn_angle, 0, 1)
+    vx*       = u cos e,   vy* = clamp(k_vy u sin e, +-vy_max)
 
-The planar velocity ``(vx*, vy*)`` points at the target (up to the vy clamp, which at full
-speed binds between 27 and 63 deg of heading error): a base whose heading lags or drifts still
-walks the straight line to its target instead of strafing across it. (A lateral term
-proportional to the target's lateral offset ``py`` saturates for a far target at a heading error
-of a degree, and a policy that under-follows small yaw commands then crabs off the line by
-metres; tests/test_command.py.)
+* *Line following*: the planar velocity points along the aim, which is the bearing to the target
+  tilted back toward the line (``k_cross`` 1/m: 0.5 /s at full speed); a base whose heading lags
+  or drifts, or that is pushed aside, walks back onto the straight line instead of crabbing off it.
+* *Arrival braking*: ``a`` is a fraction of the command's ramp rate ``max_delta * rate_hz``
+  (0.1 m/s^2), so the commanded speed can follow the braking curve down to ``arrive_speed`` at
+  ``d_min``: the robot arrives slowly enough to turn round instead of overshooting by a metre.
+* *Turning in place*: the speed fades to zero as the heading error reaches ``turn_angle`` (45 deg);
+  beyond it the robot turns on the spot toward a target behind or beside it.
+* *Yaw brake*: the yaw rate can only ramp at 0.1 rad/s^2, so away from the goal heading it is
+  capped by the braking law ``sqrt(2 b |e|)`` with ``b = yaw_brake x`` the ramp rate: the rate can
+  always be brought to zero by the time the heading error closes (``yaw_brake`` 1 uses the whole
+  ramp: ``sqrt(2 b pi)`` ~ 0.79 rad/s reaches the pi/4 clamp).
 
-The yaw rate is proportional to the heading error near the goal heading. Away from it the rate
-is also capped by the braking law ``sqrt(2 a e)``: at the rate limit the yaw rate can only ramp at
-``max_delta / update_period`` (0.1 rad/s^2), so a purely proportional law would overshoot by
-radians. ``yaw_brake`` is half that ramp rate, so the yaw rate can always be brought to zero by the
-time the heading error closes; it also means the chase law tops out at
-``sqrt(2 yaw_brake pi)`` ~ 0.56 rad/s, inside the pi/4 clamp (raise ``yaw_brake`` toward the
-ramp rate to use more of it, at the price of some overshoot). The cos weights keep the robot
-turning almost on the spot toward a target behind or beside it, and let it speed up smoothly as
-the target comes into view. The desired command is then rate-limited:
-``cmd += clamp(cmd* - cmd, +-max_delta)``. It lands exactly on ``cmd*`` when that is within
-reach, so a command that starts inside the clamps stays inside them.
+The desired command is then rate-limited: ``cmd += clamp(cmd* - cmd, +-max_delta)``. It lands
+exactly on ``cmd*`` when that is within reach, so a command that starts inside the clamps stays
+inside them. The line is per-env state ``line`` (N, 5) = (start x, y, target x, y, valid): every
+call compares the target with the line's; a new target starts its line at the previous one (or,
+after :data:`command_reset`, at the base).
 
 Pose inputs may be given in three layouts (each a generic-kernel overload, compiled with the
 module):
@@ -46,8 +51,9 @@ All kernels are allocation-free and host-sync-free: safe inside a captured contr
 
 Success criteria (tests/test_command.py): matches its NumPy twin; never leaves its clamps or
 rate limit over long random runs; turns the short way toward a target behind without backing
-away; an ideal base driven by it reaches every random target within the bound derived there
-(~26 s from rest; ~15 s observed).
+away; an ideal base driven by it reaches every random target within the bound derived there,
+stays on the line under heading drift and lateral bias, and turns round at a U-turn target within
+a few decimetres of it (tests/test_eval.py: every plan target of every course in time).
 
 Runs: ``python -m pytest tests/test_command.py -q``.
 """
@@ -82,29 +88,27 @@ class CommandParams:
     yaw_brake: float
     """Yaw deceleration assumed by the braking cap [rad/s^2]."""
     k_vx: float
-    """Forward speed per metre of distance [1/s]."""
+    """Speed per metre of distance [1/s]."""
     k_vy: float
-    """Scale of the lateral component of the velocity toward the target (1: it points at it)."""
+    """Scale of the lateral component of the velocity along the aim (1: it points along it)."""
+    arrive_speed: float
+    """Speed at d_min of the arrival braking curve [m/s]."""
+    arrive_decel: float
+    """Deceleration of the arrival braking curve [m/s^2]."""
+    turn_angle: float
+    """Heading error at which the planar speed has faded to zero [rad]."""
+    k_cross: float
+    """Aim tilt per metre of cross-track error [1/m]."""
+    cross_max: float
+    """Largest aim tilt (tangent)."""
 
 
-def command_params(
-    cfg: CommandConfig | None = None,
-    control_dt: float = 0.005,
-    k_yaw: float = 0.5,
-    yaw_brake: float | None = None,
-    k_vx: float = 1.0,
-    k_vy: float = 1.0,
-) -> CommandParams:
+def command_params(cfg: CommandConfig | None = None, control_dt: float = 0.005) -> CommandParams:
     """Kernel constants from a :class:`CommandConfig` and the control step.
 
     Args:
-        cfg: rates, limits and d_min (defaults: the SPEC values).
+        cfg: rates, limits, d_min and the chase-law gains (defaults: ``CommandConfig()``).
         control_dt: control step [s]; ``1 / (cfg.rate_hz * control_dt)`` must be an integer.
-        k_yaw: yaw-rate gain [1/s].
-        yaw_brake: braking deceleration of the yaw cap [rad/s^2]; default half the ramp rate
-            ``max_delta / update_period``.
-        k_vx: speed per metre of distance [1/s].
-        k_vy: scale of the lateral velocity component (1 = the velocity points at the target).
     """
     cfg = cfg or CommandConfig()
     ratio = 1.0 / (cfg.rate_hz * control_dt)
@@ -114,8 +118,7 @@ def command_params(
             f"command rate {cfg.rate_hz} Hz is not an integer divisor of the control rate "
             f"{1.0 / control_dt:g} Hz"
         )
-    if yaw_brake is None:
-        yaw_brake = 0.5 * cfg.max_delta / (decimation * control_dt)
+    ramp = cfg.max_delta / (decimation * control_dt)
     p = CommandParams()
     p.decimation = int(decimation)
     p.max_delta = float(cfg.max_delta)
@@ -123,11 +126,20 @@ def command_params(
     p.vy_max = float(cfg.vy_max)
     p.yaw_rate_max = float(cfg.yaw_rate_max)
     p.d_min = float(cfg.d_min)
-    p.k_yaw = float(k_yaw)
-    p.yaw_brake = float(yaw_brake)
-    p.k_vx = float(k_vx)
-    p.k_vy = float(k_vy)
+    p.k_yaw = float(cfg.k_yaw)
+    p.yaw_brake = float(cfg.yaw_brake * ramp)
+    p.k_vx = float(cfg.k_vx)
+    p.k_vy = float(cfg.k_vy)
+    p.arrive_speed = float(cfg.arrive_speed)
+    p.arrive_decel = float(cfg.arrive_decel * ramp)
+    p.turn_angle = float(cfg.turn_angle)
+    p.k_cross = float(cfg.k_cross)
+    p.cross_max = float(cfg.cross_max)
     return p
+
+
+LINE_WIDTH = 5
+"""Columns of the per-env line state: start x, y, target x, y, valid (0 after a reset)."""
 
 
 # ----------------------------------------------------------------------------------------------
@@ -194,23 +206,42 @@ def rate_limit(current: float, desired: float, max_delta: float) -> float:
 
 
 @wp.func
-def chase_command(px: float, py: float, p: CommandParams) -> wp.vec3:
-    """Desired ``(vx, vy, yaw_rate)`` toward a target at ``(px, py)`` in the heading frame (see the
-    module docstring for the law)."""
+def chase_command(px: float, py: float, tx: float, ty: float, p: CommandParams) -> wp.vec3:
+    """Desired ``(vx, vy, yaw_rate)`` toward a target at ``(px, py)`` in the heading frame, with the
+    cross-track tilt ``(tx, ty)`` (heading frame) added to the aim (see the module docstring)."""
     d = wp.sqrt(px * px + py * py)
-    e = wp.atan2(py, px)
+    ax = tx
+    ay = ty
+    if d > 0.0:
+        ax = ax + px / d
+        ay = ay + py / d
+    e = wp.atan2(ay, ax)
     ae = wp.abs(e)
     wz = wp.min(wp.min(p.k_yaw * ae, wp.sqrt(2.0 * p.yaw_brake * ae)), p.yaw_rate_max)
     if e < 0.0:
         wz = -wz
-    vx = 0.0
-    vy = 0.0
-    if d > 0.0:
-        c = wp.max(px / d, 0.0)
-        u = wp.min(p.k_vx * d, p.vx_max) * c
-        vx = u * c
-        vy = wp.clamp(p.k_vy * u * py / d, -p.vy_max, p.vy_max)
+    brake = wp.sqrt(p.arrive_speed * p.arrive_speed + 2.0 * p.arrive_decel * wp.max(d - p.d_min, 0.0))
+    u = wp.min(wp.min(p.k_vx * d, p.vx_max), brake) * wp.clamp(1.0 - ae / p.turn_angle, 0.0, 1.0)
+    vx = u * wp.cos(e)
+    vy = wp.clamp(p.k_vy * u * wp.sin(e), -p.vy_max, p.vy_max)
     return wp.vec3(vx, vy, wz)
+
+
+@wp.func
+def cross_track_tilt(bx: float, by: float, sx: float, sy: float, gx: float, gy: float, p: CommandParams) -> wp.vec2:
+    """World-frame aim tilt back onto the line from ``(sx, sy)`` to ``(gx, gy)`` for a base at
+    ``(bx, by)``: ``clamp(-k_cross x, +-cross_max) n`` with ``x`` the signed distance from the line
+    (left of it positive) and ``n`` its left normal; zero for a degenerate line."""
+    lx = gx - sx
+    ly = gy - sy
+    length = wp.sqrt(lx * lx + ly * ly)
+    if length < 1.0e-6:
+        return wp.vec2(0.0, 0.0)
+    nx = -ly / length
+    ny = lx / length
+    x = nx * (bx - sx) + ny * (by - sy)
+    k = wp.clamp(-p.k_cross * x, -p.cross_max, p.cross_max)
+    return wp.vec2(k * nx, k * ny)
 
 
 @wp.func
@@ -234,14 +265,16 @@ def command_step(
     params: CommandParams,
     command: wp.array2d(dtype=float),
     step_phase: wp.array(dtype=wp.int32),
+    line: wp.array2d(dtype=float),
     distance: wp.array(dtype=float),
     reached: wp.array(dtype=wp.int32),
 ):
     """One control step of the command generator. Launch with ``dim=num_envs`` every control step.
 
-    Every call writes ``distance`` and ``reached``; the command is updated (chase law, clamp, rate
-    limit) only on calls where ``step_phase == 0``; ``step_phase`` then counts on modulo
-    ``params.decimation``.
+    Every call brings the line up to date (a new target starts its line at the line's old target,
+    or at the base when the line is not valid) and writes ``distance`` and ``reached``; the command
+    is updated (chase law, clamp, rate limit) only on calls where ``step_phase == 0``;
+    ``step_phase`` then counts on modulo ``params.decimation``.
 
     Args:
         base_pos: base position, see the module docstring. Shape: (num_envs,) vec3 |
@@ -253,13 +286,28 @@ def command_step(
         command: in/out ``(vx, vy, yaw_rate)`` in the heading frame. Shape: (num_envs, 3)
         step_phase: in/out control steps since the last update, modulo decimation.
             Shape: (num_envs,), int32
+        line: in/out (start x, y, target x, y, valid) of the line being walked [m].
+            Shape: (num_envs, LINE_WIDTH)
         distance: out, planar distance to the target [m]. Shape: (num_envs,)
         reached: out, 1 when ``distance <= d_min``. Shape: (num_envs,), int32
     """
     i = wp.tid()
     xy = _planar_xy(base_pos, i)
-    dx = target[i, 0] - xy[0]
-    dy = target[i, 1] - xy[1]
+    gx = target[i, 0]
+    gy = target[i, 1]
+    if line[i, 4] == 0.0:
+        line[i, 0] = xy[0]
+        line[i, 1] = xy[1]
+        line[i, 2] = gx
+        line[i, 3] = gy
+        line[i, 4] = 1.0
+    elif line[i, 2] != gx or line[i, 3] != gy:
+        line[i, 0] = line[i, 2]
+        line[i, 1] = line[i, 3]
+        line[i, 2] = gx
+        line[i, 3] = gy
+    dx = gx - xy[0]
+    dy = gy - xy[1]
     d = wp.sqrt(dx * dx + dy * dy)
     distance[i] = d
     if d <= params.d_min:
@@ -269,8 +317,11 @@ def command_step(
 
     k = step_phase[i]
     if k == 0:
-        local = to_heading_frame(dx, dy, quat_yaw(_base_quat(base_quat, i)))
-        des = chase_command(local[0], local[1], params)
+        yaw = quat_yaw(_base_quat(base_quat, i))
+        local = to_heading_frame(dx, dy, yaw)
+        tilt = cross_track_tilt(xy[0], xy[1], line[i, 0], line[i, 1], gx, gy, params)
+        tilt = to_heading_frame(tilt[0], tilt[1], yaw)
+        des = chase_command(local[0], local[1], tilt[0], tilt[1], params)
         command[i, 0] = rate_limit(command[i, 0], des[0], params.max_delta)
         command[i, 1] = rate_limit(command[i, 1], des[1], params.max_delta)
         command[i, 2] = rate_limit(command[i, 2], des[2], params.max_delta)
@@ -285,15 +336,16 @@ def command_reset(
     mask: wp.array(dtype=wp.int32),
     command: wp.array2d(dtype=float),
     step_phase: wp.array(dtype=wp.int32),
+    line: wp.array2d(dtype=float),
 ):
-    """Zero the command and restart the update counter (next call updates) where ``mask != 0``.
-
-    Launch with ``dim=num_envs``.
+    """Zero the command, restart the update counter (next call updates) and drop the line (the
+    next call starts it at the base) where ``mask != 0``. Launch with ``dim=num_envs``.
 
     Args:
         mask: envs to reset. Shape: (num_envs,), int32
         command: in/out command. Shape: (num_envs, 3)
         step_phase: in/out update counter. Shape: (num_envs,), int32
+        line: in/out line state. Shape: (num_envs, LINE_WIDTH)
     """
     i = wp.tid()
     if mask[i] != 0:
@@ -301,6 +353,7 @@ def command_reset(
         command[i, 1] = 0.0
         command[i, 2] = 0.0
         step_phase[i] = 0
+        line[i, 4] = 0.0
 
 
 @wp.kernel

@@ -97,6 +97,31 @@ class CommandConfig:
     """|yaw rate| clamp [rad/s]."""
     d_min: float = 0.5
     """Planar distance at which a target counts as reached [m]."""
+    # Chase law (kernels/command.py). The paper gives only the rate and the clamps above; these
+    # gains make every controller walk the line to its target and turn tightly at it.
+    k_yaw: float = 1.0
+    """Yaw-rate gain on the heading error [1/s]."""
+    yaw_brake: float = 1.0
+    """Yaw deceleration the braking cap ``sqrt(2 a |e|)`` assumes, as a fraction of the command's
+    ramp rate ``max_delta * rate_hz`` (0.1 rad/s^2): 1 uses all of it."""
+    k_vx: float = 1.0
+    """Planar speed per metre of distance to the target [1/s]."""
+    k_vy: float = 1.0
+    """Scale of the lateral velocity component (1: the velocity points where the robot aims)."""
+    arrive_speed: float = 0.1
+    """Arrival braking: the planar speed is at most ``sqrt(arrive_speed^2 + 2 a (d - d_min))``,
+    so the robot reaches a target at this speed [m/s] (and can turn at it)."""
+    arrive_decel: float = 0.5
+    """Deceleration ``a`` of the arrival braking, as a fraction of the command's ramp rate."""
+    turn_angle: float = math.pi / 4.0
+    """Turning in place: the planar speed fades linearly to 0 as the heading error grows to this
+    angle [rad], and the robot turns on the spot beyond it."""
+    k_cross: float = 1.0
+    """Cross-track feedback: the aim tilts back toward the line from the previous target (the
+    episode's start for the first) by ``k_cross`` x the cross-track error [1/m] (0.5 /s at
+    full speed)."""
+    cross_max: float = 0.5
+    """Largest cross-track tilt of the aim (tangent of its angle, 0.5 ~ 27 deg)."""
 
 
 @dataclass

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from kresl_warp.config import GaitParams
+from kresl_warp.config import CommandConfig, GaitParams
 from kresl_warp.kernels import command as cmd_k
 from kresl_warp.kernels import gait as gait_k
 
@@ -25,11 +25,13 @@ class CommandGait:
     """Command generator chasing per-env targets (or a held command) + per-env gait clocks.
 
     Attributes (device arrays, leading dim num_envs): ``command`` (N, 3) vx, vy, yaw rate in the
-    heading frame; ``target`` (N, 2); ``distance``, ``reached`` (N,); ``t`` gait clock (N,);
+    heading frame; ``target`` (N, 2); ``line`` (N, 5) the line being walked (kernels/command.py);
+    ``distance``, ``reached`` (N,); ``t`` gait clock (N,);
     ``theta`` (N, 4), ``t_stance``, ``r_swing`` (N,); ``phase``, ``phase_norm``, ``swing`` (N, 4).
     """
 
-    def __init__(self, world, gait: GaitParams, seed: int = 0, target_range: tuple[float, float] = (2.5, 4.0)):
+    def __init__(self, world, gait: GaitParams, seed: int = 0, target_range: tuple[float, float] = cmd_k.TARGET_DISTANCE,
+                 command: CommandConfig | None = None):
         n, d = world.num_envs, world.device
         self.world = world
         self.gait = gait
@@ -42,11 +44,13 @@ class CommandGait:
         self.swing = wp.zeros((n, 4), dtype=wp.int32, device=d)
         self.command = wp.zeros((n, 3), dtype=float, device=d)
         self.step_phase = wp.zeros(n, dtype=wp.int32, device=d)
+        self.line = wp.zeros((n, cmd_k.LINE_WIDTH), dtype=float, device=d)
         self.distance = wp.zeros(n, dtype=float, device=d)
         self.reached = wp.zeros(n, dtype=wp.int32, device=d)
         self.target = wp.zeros((n, 2), dtype=float, device=d)
         self.sample_count = wp.zeros(n, dtype=wp.int32, device=d)
-        self.params = cmd_k.command_params(control_dt=world.cfg.control_dt)
+        self.command_cfg = command or CommandConfig()
+        self.params = cmd_k.command_params(self.command_cfg, control_dt=world.cfg.control_dt)
         self.chase = True
         """Whether the command generator runs (False while a fixed command is held)."""
         self.new_targets(None)
@@ -72,7 +76,7 @@ class CommandGait:
         w, n, d = self.world, self.world.num_envs, self.world.device
         if self.chase:
             wp.launch(cmd_k.command_step, dim=n, inputs=[w.root_tf, w.root_tf, self.target, self.params],
-                      outputs=[self.command, self.step_phase, self.distance, self.reached], device=d)
+                      outputs=[self.command, self.step_phase, self.line, self.distance, self.reached], device=d)
         wp.launch(gait_k.gait_advance, dim=n, inputs=[self.t, self.t_stance, self.r_swing, w.cfg.control_dt], device=d)
         wp.launch(gait_k.gait_phase, dim=(n, 4), inputs=[self.t, self.theta, self.t_stance, self.r_swing],
                   outputs=[self.phase, self.phase_norm, self.swing], device=d)
@@ -83,6 +87,6 @@ class CommandGait:
         m = as_mask(mask, w.device)
         wp.launch(gait_k.gait_reset, dim=w.num_envs, inputs=[self.t, m, 0.0], device=w.device)
         if self.chase:
-            wp.launch(cmd_k.command_reset, dim=w.num_envs, inputs=[m], outputs=[self.command, self.step_phase],
+            wp.launch(cmd_k.command_reset, dim=w.num_envs, inputs=[m], outputs=[self.command, self.step_phase, self.line],
                       device=w.device)
         return m

@@ -11,6 +11,7 @@ import warp as wp
 
 from kresl_warp.config import CommandConfig
 from kresl_warp.kernels.command import (
+    LINE_WIDTH,
     TARGET_DISTANCE,
     command_params,
     command_reset,
@@ -34,7 +35,8 @@ EPS = 1e-6
 def _p(params):
     return {k: getattr(params, k) for k in (
         "decimation", "max_delta", "vx_max", "vy_max", "yaw_rate_max", "d_min",
-        "k_yaw", "yaw_brake", "k_vx", "k_vy")}
+        "k_yaw", "yaw_brake", "k_vx", "k_vy", "arrive_speed", "arrive_decel", "turn_angle",
+        "k_cross", "cross_max")}
 
 
 def yaw_np(q):
@@ -42,19 +44,46 @@ def yaw_np(q):
     return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
-def chase_np(px, py, p):
-    """Desired (vx, vy, yaw_rate) (N, 3) for targets at (px, py) in the heading frame."""
+def chase_np(px, py, tx, ty, p):
+    """Desired (vx, vy, yaw_rate) (N, 3) for targets at (px, py) and aim tilts (tx, ty), both in
+    the heading frame."""
     d = np.hypot(px, py)
-    e = np.arctan2(py, px)
+    safe = np.where(d > 0, d, 1.0)
+    ax = tx + np.where(d > 0, px / safe, 0.0)
+    ay = ty + np.where(d > 0, py / safe, 0.0)
+    e = np.arctan2(ay, ax)
     ae = np.abs(e)
     wz = np.sign(e) * np.minimum.reduce([p["k_yaw"] * ae, np.sqrt(2 * p["yaw_brake"] * ae),
                                          np.full_like(ae, p["yaw_rate_max"])])
-    safe = np.where(d > 0, d, 1.0)
-    c = np.where(d > 0, np.maximum(px / safe, 0.0), 0.0)
-    u = np.minimum(p["k_vx"] * d, p["vx_max"]) * c
-    vx = u * c
-    vy = np.where(d > 0, np.clip(p["k_vy"] * u * py / safe, -p["vy_max"], p["vy_max"]), 0.0)
+    brake = np.sqrt(p["arrive_speed"] ** 2 + 2 * p["arrive_decel"] * np.maximum(d - p["d_min"], 0.0))
+    u = np.minimum.reduce([p["k_vx"] * d, np.full_like(d, p["vx_max"]), brake])
+    u = u * np.clip(1.0 - ae / p["turn_angle"], 0.0, 1.0)
+    vx = u * np.cos(e)
+    vy = np.clip(p["k_vy"] * u * np.sin(e), -p["vy_max"], p["vy_max"])
     return np.stack([vx, vy, wz], 1)
+
+
+def line_np(xy, target, line):
+    """The line after one call: (N, 5) start x, y, target x, y, valid."""
+    line = line.copy()
+    fresh = line[:, 4] == 0
+    moved = ~fresh & np.any(line[:, 2:4] != target, axis=1)
+    line[moved, 0:2] = line[moved, 2:4]
+    line[fresh, 0:2] = xy[fresh]
+    line[:, 2:4] = target
+    line[:, 4] = 1.0
+    return line
+
+
+def tilt_np(xy, line, p):
+    """World-frame aim tilt back onto the line (N, 2)."""
+    lvec = line[:, 2:4] - line[:, 0:2]
+    length = np.hypot(*lvec.T)
+    ok = length >= 1e-6
+    n = np.stack([-lvec[:, 1], lvec[:, 0]], 1) / np.where(ok, length, 1.0)[:, None]
+    x = np.sum(n * (xy - line[:, 0:2]), axis=1)
+    k = np.clip(-p["k_cross"] * x, -p["cross_max"], p["cross_max"])
+    return np.where(ok[:, None], k[:, None] * n, 0.0)
 
 
 def rate_limit_np(cur, des, delta):
@@ -62,17 +91,25 @@ def rate_limit_np(cur, des, delta):
     return np.where(np.abs(diff) <= delta, des, cur + np.sign(diff) * delta)
 
 
-def step_np(pos, quat, target, cmd, phase, p):
-    """One command_step: returns (cmd, phase, distance, reached)."""
-    dx = target[:, 0] - pos[:, 0]
-    dy = target[:, 1] - pos[:, 1]
-    d = np.hypot(dx, dy)
+def to_heading_np(v, yaw):
+    c, s = np.cos(yaw), np.sin(yaw)
+    return c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1]
+
+
+def step_np(pos, quat, target, cmd, phase, line, p):
+    """One command_step: returns (cmd, phase, line, distance, reached)."""
+    xy = pos[:, :2]
+    line = line_np(xy, target, line)
+    d = np.hypot(*(target - xy).T)
     yaw = yaw_np(quat)
-    px = np.cos(yaw) * dx + np.sin(yaw) * dy
-    py = -np.sin(yaw) * dx + np.cos(yaw) * dy
-    new = rate_limit_np(cmd, chase_np(px, py, p), p["max_delta"])
+    px, py = to_heading_np(target - xy, yaw)
+    tx, ty = to_heading_np(tilt_np(xy, line, p), yaw)
+    new = rate_limit_np(cmd, chase_np(px, py, tx, ty, p), p["max_delta"])
     new = np.where((phase == 0)[:, None], new, cmd)
-    return new, (phase + 1) % p["decimation"], d, (d <= p["d_min"]).astype(np.int32)
+    return new, (phase + 1) % p["decimation"], line, d, (d <= p["d_min"]).astype(np.int32)
+
+
+P_DEFAULT = _p(command_params(CFG, control_dt=DT))
 
 
 def heading_error_np(pos, yaw, target):
@@ -112,6 +149,7 @@ class Batch:
         if cmd is not None:
             self.command.assign(np.asarray(cmd, np.float32))
         self.phase = wp.zeros(n, dtype=wp.int32, device=device)
+        self.line = wp.zeros((n, LINE_WIDTH), dtype=float, device=device)
         self.distance = wp.zeros(n, dtype=float, device=device)
         self.reached = wp.zeros(n, dtype=wp.int32, device=device)
         self.count = wp.zeros(n, dtype=wp.int32, device=device)
@@ -126,7 +164,7 @@ class Batch:
     def command_step(self):
         wp.launch(command_step, self.n, device=self.device,
                   inputs=[self.pos, self.quat, self.target, self.params, self.command,
-                          self.phase, self.distance, self.reached])
+                          self.phase, self.line, self.distance, self.reached])
 
     def sample(self, mask):
         wp.launch(command_sample_targets, self.n, device=self.device,
@@ -158,7 +196,11 @@ def _check_limits(prev, cmd, update):
 def test_params_from_config():
     p = command_params(CFG, control_dt=DT)
     assert p.decimation == 10
-    assert p.yaw_brake == pytest.approx(0.5 * CFG.max_delta * CFG.rate_hz)
+    ramp = CFG.max_delta * CFG.rate_hz  # 0.1 per second
+    assert p.yaw_brake == pytest.approx(CFG.yaw_brake * ramp)
+    assert p.arrive_decel == pytest.approx(CFG.arrive_decel * ramp)
+    q = command_params(CommandConfig(k_cross=0.25, turn_angle=1.0), control_dt=DT)
+    assert (q.k_cross, q.turn_angle) == (pytest.approx(0.25), pytest.approx(1.0))
     with pytest.raises(ValueError):
         command_params(CommandConfig(rate_hz=30.0), control_dt=DT)
 
@@ -171,10 +213,23 @@ def test_matches_numpy_twin(device):
     target = pos[:, :2] + rng.uniform(-4, 4, (n, 2))
     cmd = rng.uniform(-1, 1, (n, 3)) * LIMITS
     phase = rng.integers(0, 10, n).astype(np.int32)
-    # Keep clear of the +-pi heading-error cut, where float32 and float64 may pick opposite turns.
-    e = heading_error_np(pos, yaw_np(quat), target)
+    # Lines: a third not yet set (after a reset), a third on this target, a third on an old one.
+    kind = np.arange(n) % 3
+    line = np.zeros((n, LINE_WIDTH))
+    line[:, 0:2] = pos[:, :2] + rng.uniform(-3, 3, (n, 2))
+    line[:, 2:4] = np.where((kind == 1)[:, None], target, target + rng.uniform(-2, 2, (n, 2)))
+    line[:, 4] = (kind != 0).astype(float)
+    line = line.astype(np.float32).astype(np.float64)
+    target = target.astype(np.float32).astype(np.float64)
+    line[kind == 1, 2:4] = target[kind == 1]
+    # Keep clear of the +-pi aim cut, where float32 and float64 may pick opposite turns.
+    yaw = yaw_np(quat)
+    lref = line_np(pos[:, :2], target, line)
+    aim = (target - pos[:, :2]) / np.hypot(*(target - pos[:, :2]).T)[:, None] + tilt_np(pos[:, :2], lref, P_DEFAULT)
+    b = np.arctan2(aim[:, 1], aim[:, 0]) - yaw
+    e = np.arctan2(np.sin(b), np.cos(b))
     keep = np.abs(np.abs(e) - math.pi) > 1e-3
-    pos, quat, target, cmd, phase = pos[keep], quat[keep], target[keep], cmd[keep], phase[keep]
+    pos, quat, target, cmd, phase, line = (a[keep] for a in (pos, quat, target, cmd, phase, line))
     n = len(pos)
 
     params = command_params(CFG, control_dt=DT)
@@ -183,12 +238,13 @@ def test_matches_numpy_twin(device):
         np_dtype = np.float32 if dtype is float else np.int32
         return wp.array(np.asarray(a, np_dtype), dtype=dtype, device=device)
 
-    w_cmd, w_phase = arr(cmd), arr(phase, wp.int32)
+    w_cmd, w_phase, w_line = arr(cmd), arr(phase, wp.int32), arr(line)
     w_d, w_r = wp.zeros(n, dtype=float, device=device), wp.zeros(n, dtype=wp.int32, device=device)
     wp.launch(command_step, n, device=device,
-              inputs=[arr(pos), arr(quat), arr(target), params, w_cmd, w_phase, w_d, w_r])
-    ref_cmd, ref_phase, ref_d, ref_r = step_np(pos, quat, target, cmd, phase, _p(params))
+              inputs=[arr(pos), arr(quat), arr(target), params, w_cmd, w_phase, w_line, w_d, w_r])
+    ref_cmd, ref_phase, ref_line, ref_d, ref_r = step_np(pos, quat, target, cmd, phase, line, _p(params))
     np.testing.assert_allclose(w_cmd.numpy(), ref_cmd, atol=1e-5)
+    np.testing.assert_allclose(w_line.numpy(), ref_line, atol=1e-5)
     np.testing.assert_array_equal(w_phase.numpy(), ref_phase)
     np.testing.assert_allclose(w_d.numpy(), ref_d, atol=1e-5)
     clear = np.abs(ref_d - CFG.d_min) > 1e-4
@@ -219,7 +275,8 @@ def test_pose_layouts_agree(device):
         d = wp.zeros(n, dtype=float, device=device)
         wp.launch(command_step, n, device=device,
                   inputs=[pos, quat, target, params, cmd,
-                          wp.zeros(n, dtype=wp.int32, device=device), d,
+                          wp.zeros(n, dtype=wp.int32, device=device),
+                          wp.zeros((n, LINE_WIDTH), dtype=float, device=device), d,
                           wp.zeros(n, dtype=wp.int32, device=device)])
         outs.append((cmd.numpy().copy(), d.numpy().copy()))
     assert np.abs(outs[0][0]).max() > 0
@@ -246,20 +303,22 @@ def test_updates_at_20hz_and_reset(device):
     mask = np.zeros(n, np.int32)
     mask[::3] = 1
     before = b.command.numpy().copy()
+    np.testing.assert_array_equal(b.line.numpy()[:, 4], 1.0)
     wp.launch(command_reset, n, device=device,
-              inputs=[wp.array(mask, dtype=wp.int32, device=device), b.command, b.phase])
+              inputs=[wp.array(mask, dtype=wp.int32, device=device), b.command, b.phase, b.line])
     after = b.command.numpy().copy()
     np.testing.assert_array_equal(after[mask == 1], 0.0)
     np.testing.assert_array_equal(after[mask == 0], before[mask == 0])
     np.testing.assert_array_equal(b.phase.numpy(), np.where(mask == 1, 0, 5))
+    np.testing.assert_array_equal(b.line.numpy()[:, 4], 1 - mask)  # a reset line restarts at the base
 
 
 def test_clamps_and_rate_limit_random_run(device):
     """6 000 steps in which the base teleports to a random pose with a new random target after
     random holds of 1 to 1 200 steps: the command never leaves its clamps, never moves by more than
-    max_delta per update, never changes between updates, and covers the range: vy nears both its
-    clamps, vx nears its clamp (it is never negative), the yaw rate nears the braking cap
-    sqrt(2 yaw_brake pi) ~ 0.56 rad/s (inside the pi/4 clamp) both ways."""
+    max_delta per update, never changes between updates, and covers the range: vy nears the most
+    the law asks for both ways, vx nears its clamp (it is never negative), the yaw rate nears min(braking cap
+    sqrt(2 yaw_brake pi), pi/4 clamp) both ways."""
     rng = np.random.default_rng(3)
     n = 256
     b = Batch(n, device, np.zeros((n, 2)), np.zeros(n))
@@ -285,9 +344,12 @@ def test_clamps_and_rate_limit_random_run(device):
         hi = np.maximum(hi, cmd.max(axis=0))
         lo = np.minimum(lo, cmd.min(axis=0))
         prev = cmd
-    cap = math.sqrt(2.0 * b.params.yaw_brake * math.pi)
+    cap = min(math.sqrt(2.0 * b.params.yaw_brake * math.pi), CFG.yaw_rate_max)
     assert lo[0] >= 0.0 and hi[0] > 0.8 * CFG.vx_max, (lo, hi)
-    assert hi[1] > 0.9 * CFG.vy_max and lo[1] < -0.9 * CFG.vy_max, (lo, hi)
+    # vy's reach is the law's: the speed fades to 0 at turn_angle, so |vy| <= max_e vx_max (1 - e/turn) sin e
+    e = np.linspace(0.0, CFG.turn_angle, 2001)
+    vy_top = min(CFG.vy_max, float(np.max(CFG.vx_max * (1 - e / CFG.turn_angle) * np.sin(e))))
+    assert hi[1] > 0.9 * vy_top and lo[1] < -0.9 * vy_top, (lo, hi, vy_top)
     assert hi[2] > 0.9 * cap and lo[2] < -0.9 * cap, (lo, hi, cap)
 
 
@@ -310,7 +372,7 @@ def test_turns_toward_target_behind(device, moving):
     d0 = np.hypot(*(target - b.xy).T)
     behind = np.ones(n, bool)
     closest = d0.copy()
-    for k in range(int(20.0 / DT)):
+    for k in range(int(40.0 / DT)):  # the protocol's time per target
         b.command_step()
         cmd = b.command.numpy().copy()
         _check_limits(prev, cmd, update=(k % 10 == 0))
@@ -327,14 +389,15 @@ def test_turns_toward_target_behind(device, moving):
         if not moving:  # from rest it never moves away from the target
             assert np.all(np.hypot(*(target - b.xy).T) <= d0 + 1e-6)
         closest = np.minimum(closest, np.hypot(*(target - b.xy).T))
-    assert not behind.any(), "still facing away after 20 s"
+    assert not behind.any(), "still facing away after 40 s"
     assert np.all(closest <= CFG.d_min), "turned, but did not then walk to the target"
 
 
 def test_velocity_points_at_target(device):
-    """Wherever vy is inside its clamp, the desired planar velocity points at the target: its
-    angle in the heading frame equals the bearing e = atan2(py, px) (targets within 80 deg of the
-    heading, so vx > 0), and its size is min(k_vx d, vx_max) cos e."""
+    """On its line (here from the base's start), the settled planar velocity points at the target:
+    its angle in the heading frame equals the bearing e = atan2(py, px), and its size is the
+    arrival-braked speed min(k_vx d, vx_max, sqrt(v_a^2 + 2 a (d - d_min))) faded by
+    (1 - |e| / turn_angle); beyond turn_angle it is zero (turning in place)."""
     rng = np.random.default_rng(8)
     n = 2000
     d = rng.uniform(0.6, 20.0, n)
@@ -344,11 +407,70 @@ def test_velocity_points_at_target(device):
     for _ in range(1200):  # 120 updates of at most 0.005: every component settles on its target
         b.command_step()
     cmd = b.command.numpy()
-    inside = np.abs(cmd[:, 1]) < 0.99 * CFG.vy_max
-    assert inside.sum() > n // 3
-    np.testing.assert_allclose(np.arctan2(cmd[inside, 1], cmd[inside, 0]), e[inside], atol=2e-3)
-    speed = np.minimum(d, CFG.vx_max) * np.cos(e)
-    np.testing.assert_allclose(np.hypot(cmd[inside, 0], cmd[inside, 1]), speed[inside], atol=2e-3)
+    a = CFG.arrive_decel * CFG.max_delta * CFG.rate_hz
+    speed = np.minimum.reduce([d, np.full(n, CFG.vx_max), np.sqrt(CFG.arrive_speed ** 2 + 2 * a * (d - CFG.d_min))])
+    speed *= np.clip(1 - np.abs(e) / CFG.turn_angle, 0, 1)
+    np.testing.assert_allclose(np.hypot(cmd[:, 0], cmd[:, 1]), speed, atol=2e-3)
+    moving = speed > 0.02
+    assert moving.sum() > n // 3 and (~moving).sum() > n // 4
+    np.testing.assert_allclose(np.arctan2(cmd[moving, 1], cmd[moving, 0]), e[moving], atol=2e-2)
+
+
+def test_arrives_slowly_and_turns_round_tightly(device):
+    """U-turns as the courses have them: targets 5 m ahead, back at the start, ahead again, for an
+    ideal base. It arrives at each target at about the arrival speed (the braking curve, not the
+    0.5 m/s cruise), overshoots the turning point by less than 0.3 m, swings less than 0.2 m off
+    the line and walks back on it (within 5 cm at the midpoint)."""
+    plan = np.array([[5.0, 0.0], [0.0, 0.0], [5.0, 0.0]])
+    n = 1
+    b = Batch(n, device, np.zeros((n, 2)), np.zeros(n), target=plan[:1])
+    k_target, arrival, xs, ys = 0, [], [], []
+    for k in range(int(120.0 / DT)):
+        b.command_step()
+        if b.reached.numpy()[0]:
+            arrival.append(float(np.hypot(*b.command.numpy()[0, :2])))
+            k_target += 1
+            if k_target == len(plan):
+                break
+            b.target.assign(plan[k_target:k_target + 1].astype(np.float32))
+            b.command_step()
+        b.integrate(b.command.numpy().astype(np.float64))
+        xs.append(b.xy[0, 0])
+        ys.append(b.xy[0, 1])
+    assert k_target == len(plan), "did not reach every target"
+    xs, ys = np.array(xs), np.array(ys)
+    assert max(arrival) <= CFG.arrive_speed + 0.03, arrival
+    assert xs.max() - 5.0 < 0.3, xs.max()
+    assert np.abs(ys).max() < 0.2, np.abs(ys).max()
+    k = int(np.argmax(xs))
+    mid = k + int(np.flatnonzero(xs[k:] < 2.5)[0])
+    assert abs(ys[mid]) < 0.05, ys[mid]
+
+
+@pytest.mark.parametrize("drift", [0.03, -0.05])
+def test_cross_track_feedback_holds_the_line(device, drift):
+    """A base that crabs sideways (its lateral velocity is the command plus ``drift`` m/s, as a
+    policy with a lateral bias does) and a base pushed 0.6 m off its line both walk back onto the
+    straight line to a target 20 m ahead: the offset settles within drift / (k_cross v) of it."""
+    n = 2
+    b = Batch(n, device, np.zeros((n, 2)), np.zeros(n), target=np.tile([20.0, 0.0], (n, 1)))
+    ys = []
+    for k in range(int(60.0 / DT)):
+        b.command_step()
+        if b.reached.numpy().all():
+            break
+        cmd = b.command.numpy().astype(np.float64)
+        cmd[0, 1] += drift
+        if k == int(10.0 / DT):
+            b.xy[1, 1] += 0.6  # a push
+            b.push_pose()
+        b.integrate(cmd)
+        ys.append(b.xy[:, 1].copy())
+    ys = np.array(ys)
+    after = int(15.0 / DT)
+    bound = abs(drift) / (CFG.k_cross * CFG.vx_max)
+    assert np.abs(ys[after:, 0]).max() < 1.5 * bound + 0.01, (np.abs(ys[after:, 0]).max(), bound)
+    assert abs(ys[int(20.0 / DT), 1]) < 0.1 and abs(ys[-1, 1]) < 0.03
 
 
 @pytest.mark.parametrize("bias", [0.01, -0.02])
@@ -374,26 +496,51 @@ def test_straight_path_under_heading_drift(device, bias):
     assert worst < 0.05, worst
 
 
+def _ramps():
+    """(a, b, c): the command's ramp rate, the yaw brake's and the arrival brake's decelerations."""
+    a = CFG.max_delta * CFG.rate_hz
+    return a, CFG.yaw_brake * a, CFG.arrive_decel * a
+
+
+def _braked_walk_time(distance: float) -> float:
+    """Time to cover ``distance`` beyond d_min at the arrival-braking curve's speed (capped at
+    vx_max): the integral of dx / min(vx_max, sqrt(v_a^2 + 2 c x)), in closed form."""
+    _, _, c = _ramps()
+    va, vm = CFG.arrive_speed, CFG.vx_max
+    x_cap = (vm * vm - va * va) / (2.0 * c)  # where the curve reaches vx_max
+    x = min(distance, x_cap)
+    return (math.sqrt(va * va + 2.0 * c * x) - va) / c + max(distance - x_cap, 0.0) / vm
+
+
 def _time_bounds():
     """Worst-case time to reach a target from rest (T1) and with a carried-over command (T2).
 
     Every component ramps at most a = max_delta * rate_hz = 0.1 per second; the yaw braking cap
-    decelerates at b = yaw_brake = a / 2. Turning the largest heading error pi from rest at a
-    then braking at b peaks at r = sqrt(2 pi a b / (a + b)) (< pi/4) and takes r/a + r/b. Until
-    the target is within 90 deg of the heading the base does not translate; after that every
-    commanded velocity points toward the target. Then it needs vx_max / a to reach full speed and
-    (r_max - d_min) / vx_max to cover the rest of the distance at it. A carried-over forward speed
-    takes another vx_max / a to bleed off, moving at most vx_max^2 / (2 a) the wrong way, which
-    costs vx_max / (2 a) to walk back.
+    decelerates at b = yaw_brake a. Turning the largest heading error pi from rest at a then
+    braking at b peaks at r = sqrt(2 pi a b / (a + b)) (<= pi/4) and takes r/a + r/b. Until the
+    aim is within turn_angle of the heading the base does not translate. Then the speed ramps up
+    at a (losing at most vx_max / a against the braking curve) and follows the arrival-braking
+    curve over the rest of the distance (:func:`_braked_walk_time`). The aim's cross-track tilt
+    bends the path back onto the line from the previous target, which lies within d_min of the
+    start: allow 2 d_min more at half the cruise speed. A carried-over command is the arrival
+    speed (braked), which takes arrive_speed / a to bleed off and as long again to walk back.
     """
-    a = CFG.max_delta * CFG.rate_hz
-    b = 0.5 * a
-    r = math.sqrt(2.0 * math.pi * a * b / (a + b))
-    assert r < CFG.yaw_rate_max
-    t_turn = r / a + r / b
-    t1 = t_turn + CFG.vx_max / a + (TARGET_DISTANCE[1] - CFG.d_min) / CFG.vx_max + 1.0 / CFG.rate_hz
-    t2 = t1 + CFG.vx_max / a + CFG.vx_max / (2.0 * a)
+    a, b, _ = _ramps()
+    r = min(math.sqrt(2.0 * math.pi * a * b / (a + b)), CFG.yaw_rate_max)
+    t_turn = r / a + r / b + (math.pi - r * r / (2 * a) - r * r / (2 * b)) / r
+    t_walk = CFG.vx_max / a + _braked_walk_time(TARGET_DISTANCE[1] - CFG.d_min)
+    t_line = 2.0 * CFG.d_min / (0.5 * CFG.vx_max)
+    t1 = t_turn + t_walk + t_line + 1.0 / CFG.rate_hz
+    t2 = t1 + 2.0 * CFG.arrive_speed / a
     return t1, t2
+
+
+def _peak_speed(distance: float) -> float:
+    """Top speed from rest over ``distance`` beyond d_min: ramp up at a, brake at c down to v_a,
+    v^2 / 2a + (v^2 - v_a^2) / 2c = distance (capped at vx_max)."""
+    a, _, c = _ramps()
+    v2 = (distance + CFG.arrive_speed ** 2 / (2 * c)) / (1 / (2 * a) + 1 / (2 * c))
+    return min(math.sqrt(v2), CFG.vx_max)
 
 
 def test_reaches_targets_kinematic(device):
@@ -426,9 +573,11 @@ def test_reaches_targets_kinematic(device):
         prev = cmd
         b.integrate(cmd)
         k += 1
-    assert vx_top == pytest.approx(CFG.vx_max)  # runs at full speed once lined up
+    # runs up to the top speed the ramps allow on the farthest target once lined up
+    assert vx_top == pytest.approx(_peak_speed(TARGET_DISTANCE[1] - CFG.d_min), rel=0.03)
     first = np.array([r[0] for r in reached_at])
     gaps = np.array([np.diff(r[:goals]) for r in reached_at])
+    print(f"first {first.max():.1f} s (bound {t1:.1f}), gaps {gaps.max():.1f} s (bound {t2:.1f})")
     assert first.max() <= t1, (first.max(), t1)
     assert gaps.max() <= t2, (gaps.max(), t2)
     np.testing.assert_array_equal(b.count.numpy() >= goals + 1, True)
@@ -488,13 +637,13 @@ def test_graph_capture(device):
     for _ in range(25):
         step(eager)
         wp.capture_launch(cap.graph)
-    for name in ("command", "phase", "target", "count", "distance", "reached"):
+    for name in ("command", "phase", "line", "target", "count", "distance", "reached"):
         np.testing.assert_array_equal(getattr(graph, name).numpy(), getattr(eager, name).numpy())
     assert eager.count.numpy().sum() > 0
 
 
 def _copy_state(dst, src):
     """Copy src's initial device state into dst's (captured) arrays, in place."""
-    for name in ("pos", "quat", "target", "command", "phase", "distance", "reached", "count"):
+    for name in ("pos", "quat", "target", "command", "phase", "line", "distance", "reached", "count"):
         wp.copy(getattr(dst, name), getattr(src, name))
     return dst

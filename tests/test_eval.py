@@ -56,26 +56,29 @@ def test_plan_tabletop_crosses_the_plate_and_repeats_are_perturbed():
 
 def _ideal_base_times(plan, dt=0.005):
     """Seconds an ideal base (moves exactly as commanded) needs for each target of ``plan``,
-    driven by test_command's NumPy twin of the command generator. Shape: (E, K)."""
-    from test_command import _p, chase_np, rate_limit_np
+    driven by test_command's NumPy twin of the command generator (line state included: each
+    target's line starts at the previous one, the first at the start). Shape: (E, K)."""
+    from test_command import _p, step_np, yaw_quat
 
-    from kresl_warp.kernels.command import command_params
+    from kresl_warp.kernels.command import LINE_WIDTH, command_params
 
     p = _p(command_params())
+    e = plan.num_episodes
     x, y, _, yaw = (plan.starts[:, i].astype(np.float64) for i in range(4))
-    cmd = np.zeros((plan.num_episodes, 3))
-    times = np.zeros((plan.num_episodes, plan.num_targets))
+    cmd, phase, line = np.zeros((e, 3)), np.zeros(e, np.int64), np.zeros((e, LINE_WIDTH))
+    times = np.zeros((e, plan.num_targets))
     for k in range(plan.num_targets):
-        tgt = plan.targets[:, k]
-        going = np.ones(plan.num_episodes, bool)
+        tgt = plan.targets[:, k].astype(np.float64)
+        going = np.ones(e, bool)
         step = 0
         while going.any():
-            dx, dy = tgt[:, 0] - x, tgt[:, 1] - y
-            going &= np.hypot(dx, dy) > p["d_min"]
-            if step % p["decimation"] == 0:
-                px, py = np.cos(yaw) * dx + np.sin(yaw) * dy, -np.sin(yaw) * dx + np.cos(yaw) * dy
-                cmd = np.where(going[:, None], rate_limit_np(cmd, chase_np(px, py, p), p["max_delta"]), cmd)
+            pos = np.column_stack([x, y, np.zeros(e)])
+            new, phase_new, line_new, d, _ = step_np(pos, yaw_quat(yaw), tgt, cmd, phase, line, p)
+            going &= d > p["d_min"]
             g = going.astype(float)
+            cmd = np.where(going[:, None], new, cmd)
+            line = np.where(going[:, None], line_new, line)
+            phase = np.where(going, phase_new, phase)
             x = x + g * dt * (np.cos(yaw) * cmd[:, 0] - np.sin(yaw) * cmd[:, 1])
             y = y + g * dt * (np.sin(yaw) * cmd[:, 0] + np.cos(yaw) * cmd[:, 1])
             yaw = yaw + g * dt * cmd[:, 2]
@@ -88,10 +91,13 @@ def _ideal_base_times(plan, dt=0.005):
 @pytest.mark.parametrize("name", ["tabletop", "seesaw", "sinusoidal", "stairs", "flat"])
 def test_time_limit_admits_an_ideal_base(name):
     """The per-target limit leaves room for the command generator's own ramps: an ideal base
-    following the commands reaches every target of the plan in well under the limit."""
+    following the commands reaches every target of the plan in at most 70 % of the limit (the
+    chase law's arrival braking and turning on the spot cost time: the sinusoid's 8 m U-turn
+    crossings take an ideal base ~27 s of the 40), leaving the rest for a robot's lag."""
     plan = protocol_plan(None if name == "flat" else make_terrain(name, {}), 8)
     times = _ideal_base_times(plan)
-    assert times.max() <= TIME_PER_TARGET / 1.5, times.max(axis=0)
+    print(name, "ideal-base seconds per target (max over episodes):", np.round(times.max(axis=0), 1))
+    assert times.max() <= 0.7 * TIME_PER_TARGET, times.max(axis=0)
     assert times.min() > 2.0  # every target is a walk, not a formality
 
 

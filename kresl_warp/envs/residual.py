@@ -129,6 +129,8 @@ class ResidualEnv(VecEnv):
         """``(vx, vy, yaw_rate)`` in the heading frame. Shape: (num_envs, 3)."""
         self.cmd_params = cmd_k.command_params(cfg.command, control_dt=cfg.sim.control_dt)
         self.cmd_phase = z(n, dtype=wp.int32, device=d)
+        self.cmd_line = z((n, cmd_k.LINE_WIDTH), dtype=float, device=d)
+        """The line being walked: start x, y, target x, y, valid. Shape: (num_envs, 5)."""
         self.cmd_distance = z(n, dtype=float, device=d)
         self.cmd_reached = z(n, dtype=wp.int32, device=d)
         self.target = z((n, 2), dtype=float, device=d)
@@ -294,7 +296,7 @@ class ResidualEnv(VecEnv):
             wp.launch(ep.plan_respawn_kernel, dim=n, inputs=[mask, self._plan_starts, float(c.sim.init_height)],
                       outputs=[self.episode_index, w.reset_pos, w.reset_yaw, self.ground_z, self.arena], device=d)
         w.reset(mask)
-        wp.launch(cmd_k.command_reset, dim=n, inputs=[mask], outputs=[self.command, self.cmd_phase], device=d)
+        wp.launch(cmd_k.command_reset, dim=n, inputs=[mask], outputs=[self.command, self.cmd_phase, self.cmd_line], device=d)
         wp.launch(gait_k.gait_reset, dim=n, inputs=[self.gait_t, mask, 0.0], device=d)
         wp.launch(lpf_reset, dim=(n, NUM_JOINTS), inputs=[mask, self.r_lpf, 0.0], device=d)
         lo, hi = c.target_distance
@@ -309,7 +311,7 @@ class ResidualEnv(VecEnv):
                       outputs=[self.target], device=d)
         wp.launch(
             cmd_k.command_step, dim=n, inputs=[w.root_tf, w.root_tf, self.target, self.cmd_params],
-            outputs=[self.command, self.cmd_phase, self.cmd_distance, self.cmd_reached], device=d,
+            outputs=[self.command, self.cmd_phase, self.cmd_line, self.cmd_distance, self.cmd_reached], device=d,
         )
         wp.launch(gait_k.gait_advance, dim=n, inputs=[self.gait_t, self.t_stance, self.r_swing, c.sim.control_dt],
                   device=d)

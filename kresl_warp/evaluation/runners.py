@@ -88,7 +88,7 @@ class MPCRunner:
         cfg = ResidualEnvConfig()
         self.world = w = World(sim_config(n, device, seed), push=PushConfig(substep_stride=substep_stride),
                                terrain=terrain)
-        self.expert = MPCExpert(w, workers=workers, seed=seed)
+        self.expert = MPCExpert(w, workers=workers, seed=seed, command=cfg.command)
         starts, targets = plan.arrays()
         pos = np.column_stack([starts[:, :2], starts[:, 2] + w.cfg.init_height])
         w.set_start(pos, starts[:, 3])

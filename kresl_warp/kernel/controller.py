@@ -16,7 +16,9 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from kresl_warp.config import CommandConfig
 from kresl_warp.config import gait as gait_params
+from kresl_warp.kernels.command import TARGET_DISTANCE
 from kresl_warp.kernels.ik import joint_angles_flat_kernel
 from kresl_warp.kernels.mlp import dense_kernel, denormalise_kernel, normalise_kernel
 from kresl_warp.locomotion import CommandGait
@@ -107,12 +109,13 @@ class KernelController:
     """
 
     def __init__(self, world, model, gait: str = "trot", t_stance: float | None = 0.2, r_swing: float | None = None,
-                 seed: int = 0, target_range: tuple[float, float] = (2.5, 4.0), step_height: float = 0.10,
-                 ride_height: float = 0.24):
+                 seed: int = 0, target_range: tuple[float, float] = TARGET_DISTANCE, step_height: float = 0.10,
+                 ride_height: float = 0.24, command: CommandConfig | None = None):
         n, d = world.num_envs, world.device
         self.world, self.model = world, model
         self.variant = model.variant
-        self.cg = CommandGait(world, gait_params(gait, t_stance=t_stance, r_swing=r_swing), seed, target_range)
+        self.cg = CommandGait(world, gait_params(gait, t_stance=t_stance, r_swing=r_swing), seed, target_range,
+                             command)
         self.step_height = wp.full(n, step_height, dtype=float, device=d)
         self.ride_height = wp.full(n, ride_height, dtype=float, device=d)
         self.residual = wp.zeros((n, 12), dtype=float, device=d)

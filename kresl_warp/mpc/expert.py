@@ -26,7 +26,9 @@ import os
 import numpy as np
 import warp as wp
 
+from kresl_warp.config import CommandConfig
 from kresl_warp.config import gait as gait_params
+from kresl_warp.kernels.command import TARGET_DISTANCE
 from kresl_warp.locomotion import CommandGait
 from kresl_warp.mpc import swing as sw
 from kresl_warp.mpc.convex_mpc import stance_forces
@@ -110,12 +112,13 @@ class MPCExpert:
         r_swing: float | None = None,
         workers: int = 0,
         seed: int = 0,
-        target_range: tuple[float, float] = (2.5, 4.0),
+        target_range: tuple[float, float] = TARGET_DISTANCE,
+        command: CommandConfig | None = None,
     ):
         n, d = world.num_envs, world.device
         self.world = world
         self.gait = gait_params(gait, t_stance=t_stance, r_swing=r_swing)
-        self.cg = CommandGait(world, self.gait, seed, target_range)
+        self.cg = CommandGait(world, self.gait, seed, target_range, command)
         self.step_height = wp.full(n, DEFAULT_STEP_HEIGHT, dtype=float, device=d)
         self.ride_height = wp.full(n, DEFAULT_RIDE_HEIGHT, dtype=float, device=d)
         self.forces = wp.zeros((n, 4), dtype=wp.vec3, device=d)
