@@ -231,12 +231,36 @@ def test_spawn_and_targets_on_the_training_mix(device):
     target = wp.zeros((n, 2), dtype=float, device=device)
     count = wp.zeros(n, dtype=wp.int32, device=device)
     wp.launch(ep.target_kernel, dim=n, device=device,
-              inputs=[wp.array(tf, dtype=wp.transform, device=device), ones, 3, 2.5, 4.0, arena],
+              inputs=[wp.array(tf, dtype=wp.transform, device=device), ones, 3, 2.5, 4.0, 0.0, 0.5, arena],
               outputs=[count, target])
     t = target.numpy()
     a = arena.numpy()
     assert np.all(np.abs(t - a[:, :2]) <= 3.5 + 1e-4)
     d = np.linalg.norm(t - robot[:, :2], axis=1)
+    assert d.min() >= 2.5 - 1e-4 and d.max() <= 4.0 + 1e-4
+
+
+def test_uturn_targets_lie_behind(device):
+    """With ``uturn_prob`` p, about a fraction p of the new targets lie behind the trunk within the
+    spread of straight back (the rest uniform, of which spread/pi more land there too)."""
+    n, p, spread = 4000, 0.5, 0.5
+    rng = np.random.default_rng(1)
+    yaw = rng.uniform(-math.pi, math.pi, n)
+    tf = np.zeros((n, 7), np.float32)
+    tf[:, 5], tf[:, 6] = np.sin(yaw / 2), np.cos(yaw / 2)
+    arena = wp.array(np.tile([0.0, 0.0, 1e6], (n, 1)).astype(np.float32), dtype=wp.vec3, device=device)
+    target = wp.zeros((n, 2), dtype=float, device=device)
+    wp.launch(ep.target_kernel, dim=n, device=device,
+              inputs=[wp.array(tf, dtype=wp.transform, device=device), wp.ones(n, dtype=wp.int32, device=device),
+                      5, 2.5, 4.0, p, spread, arena],
+              outputs=[wp.zeros(n, dtype=wp.int32, device=device), target])
+    t = target.numpy()
+    bearing = np.arctan2(t[:, 1], t[:, 0]) - yaw
+    off_back = np.abs(np.arctan2(np.sin(bearing - math.pi), np.cos(bearing - math.pi)))
+    behind = np.mean(off_back <= spread + 1e-4)
+    expected = p + (1 - p) * spread / math.pi
+    assert abs(behind - expected) < 0.03, (behind, expected)
+    d = np.hypot(t[:, 0], t[:, 1])
     assert d.min() >= 2.5 - 1e-4 and d.max() <= 4.0 + 1e-4
 
 

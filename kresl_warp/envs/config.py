@@ -78,6 +78,11 @@ class ResidualEnvConfig:
     """Ride-height command fed to the kernel [m] (used by kernel-ext only; SPEC default)."""
     target_distance: tuple[float, float] = (2.5, 4.0)
     """Distance of a new target from the base [m], uniform."""
+    target_uturn_prob: float = 0.0
+    """Probability that a new target lies behind the trunk (a U-turn, as every course target after
+    the first is) instead of in a uniform direction; 0: uniform, as the SPEC's "random targets"."""
+    target_uturn_spread: float = 0.5
+    """Half width of the U-turn targets' direction window about straight back [rad]."""
     target_margin: float = 0.5
     """On a tiled terrain, targets stay this far inside the episode's tile [m]."""
     terrain: str = "training_mix"

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from kresl_warp.kernels.command import quat_yaw
 from kresl_warp.kernels.ik import leg_fk, leg_ik
 from kresl_warp.kernels.lpf import lpf_update
 
@@ -331,19 +332,26 @@ def target_kernel(
     seed: int,
     r_min: float,
     r_max: float,
+    uturn_prob: float,
+    uturn_spread: float,
     arena: wp.array(dtype=wp.vec3),
     sample_count: wp.array(dtype=wp.int32),
     target: wp.array2d(dtype=float),
 ):
-    """New planar targets where ``mask != 0``: uniform direction, distance U[r_min, r_max] from
-    the trunk, redrawn (up to 8 times) until inside the env's arena square; if none lands inside,
-    ``r_min`` toward the arena centre. Launch with ``dim=num_envs``.
+    """New planar targets where ``mask != 0``: uniform direction (or, with probability
+    ``uturn_prob``, behind the trunk within ``+-uturn_spread`` of straight back: a U-turn as the
+    courses make them), distance U[r_min, r_max] from the trunk, redrawn (up to 8 times, uniform)
+    until inside the env's arena square; if none lands inside, ``r_min`` toward the arena centre.
+    Launch with ``dim=num_envs``.
 
     Args:
         root_tf: trunk pose. Shape: (num_envs,)
         mask: envs that get a new target. Shape: (num_envs,), int32
         seed: random seed.
         r_min, r_max: distance range [m].
+        uturn_prob: probability that the first draw is a U-turn (0: every draw uniform, and the
+            random stream is the one without the option).
+        uturn_spread: half width of the U-turn's direction window [rad].
         arena: (centre x, centre y, half side) [m]. Shape: (num_envs,)
         sample_count: in/out targets drawn per env (the draw counter). Shape: (num_envs,), int32
         target: out, planar target (world) [m]. Shape: (num_envs, 2)
@@ -359,8 +367,14 @@ def target_kernel(
     found = int(0)
     tx = float(0.0)
     ty = float(0.0)
-    for _attempt in range(8):
+    uturn = int(0)
+    if uturn_prob > 0.0:
+        if wp.randf(state) < uturn_prob:
+            uturn = 1
+    for attempt in range(8):
         ang = 2.0 * wp.pi * wp.randf(state)
+        if attempt == 0 and uturn == 1:
+            ang = quat_yaw(wp.transform_get_rotation(root_tf[i])) + wp.pi + uturn_spread * (2.0 * wp.randf(state) - 1.0)
         r = r_min + (r_max - r_min) * wp.randf(state)
         x = p[0] + r * wp.cos(ang)
         y = p[1] + r * wp.sin(ang)

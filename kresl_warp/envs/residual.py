@@ -303,7 +303,8 @@ class ResidualEnv(VecEnv):
         if self.plan is None:
             wp.launch(
                 ep.target_kernel, dim=n,
-                inputs=[w.root_tf, need_target, int(c.seed) + 2, float(lo), float(hi), self.arena],
+                inputs=[w.root_tf, need_target, int(c.seed) + 2, float(lo), float(hi), float(c.target_uturn_prob),
+                        float(c.target_uturn_spread), self.arena],
                 outputs=[self.target_count, self.target], device=d,
             )
         else:
