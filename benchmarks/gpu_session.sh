@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
-# One device-machine session, after the staged wheels are installed. Typer needs pydantic, which
-# stage-wheels does not pack by default: stage with
-#   ../shared/gpu/stage-wheels pydantic pydantic-core annotated-types typing-inspection
-# then:
+# Stages on a GPU machine with Python 3.12 and torch only, after the staged wheels are installed
+# (docs/gpu.md): stage the dependencies' wheels into .gpu/partN first, including pydantic,
+# pydantic-core, annotated-types and typing-inspection, which Typer needs, and install them into
+# /tmp/site. Then:
 # Stages (run in this order, one device call each or several per call; every stage leaves small
 # files or one tarball in $OUT):
 #   bench terrain mpc   flat bench at 4096/16384 envs, every terrain at 4096, MPC collect bench 1/2/15 workers

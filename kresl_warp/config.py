@@ -1,4 +1,4 @@
-"""Typed configuration with the paper's defaults (../shared/SPEC.md).
+"""Typed configuration with the paper's defaults (docs/spec.md).
 
 One dataclass per concern. Every run writes its configuration next to its outputs with
 :func:`save_config` and any result can be reproduced by reading it back with :func:`load_config`.
