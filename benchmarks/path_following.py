@@ -14,7 +14,7 @@ Two plans, one env per controller each (the runs are deterministic, so one is en
   midpoint (x = 2.5 m) on its way back, and the realised / commanded yaw rate while the command
   turns faster than 0.1 rad/s.
 
-These are the numbers behind the course failures at the U-turns (README "Evaluation").
+These are the numbers behind the course failures at the U-turns (docs/results.md "Evaluation").
 """
 
 from __future__ import annotations
