@@ -6,9 +6,9 @@ from pathlib import Path
 
 import typer
 
+from kresl_warp.errors import BadInput
 
-class BadInput(ValueError):
-    """Raised for bad user input anywhere in kresl; the CLI prints one line and exits 2."""
+__all__ = ["BadInput", "fail", "check_device", "check_out_file", "run_guarded"]
 
 
 def fail(message: str) -> None:

@@ -61,7 +61,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from kresl_warp.cli.common import BadInput
+from kresl_warp.errors import BadInput
 from kresl_warp.config import SimConfig, atomic_write_text, atomic_write_via, from_dict, to_dict
 from kresl_warp.envs.config import ResidualEnvConfig
 

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, ClassVar
 import numpy as np
 import trimesh
 
-from kresl_warp.cli.common import BadInput
+from kresl_warp.errors import BadInput
 
 if TYPE_CHECKING:
     import newton

@@ -16,7 +16,7 @@ import torch
 import warp as wp
 from conftest import DEVICES
 
-from kresl_warp.cli.common import BadInput
+from kresl_warp.errors import BadInput
 from kresl_warp.config import STAND_Q, SimConfig
 from kresl_warp.envs import OBS_DIM, NominalPrior, ResidualEnvConfig, RewardConfig, check_prior, load_prior, obs_slices
 from kresl_warp.envs import episode as ep

@@ -16,7 +16,7 @@ import torch
 from typer.testing import CliRunner
 
 from kresl_warp.cli.app import app
-from kresl_warp.cli.common import BadInput
+from kresl_warp.errors import BadInput
 from kresl_warp.config import load_config
 from kresl_warp.kernel import dataset as kds
 from kresl_warp.kernel import fit as kfit

@@ -11,7 +11,7 @@ import trimesh
 import warp as wp
 from typer.testing import CliRunner
 
-from kresl_warp.cli.common import BadInput
+from kresl_warp.errors import BadInput
 from kresl_warp.cli.terrain import terrain_app
 from kresl_warp.terrains import TERRAINS, make_terrain
 from kresl_warp.terrains.heightgrid import HeightGrid

@@ -19,7 +19,7 @@ from tensordict import TensorDict
 from typer.testing import CliRunner
 
 from kresl_warp.cli.app import app
-from kresl_warp.cli.common import BadInput
+from kresl_warp.errors import BadInput
 from kresl_warp.envs import NominalPrior
 from kresl_warp.train import (
     CHECKPOINT,

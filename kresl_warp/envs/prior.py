@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from kresl_warp.cli.common import BadInput
+from kresl_warp.errors import BadInput
 from kresl_warp.config import STAND_Q
 
 

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from kresl_warp.cli.common import BadInput
+from kresl_warp.errors import BadInput
 from kresl_warp.config import atomic_write_text, atomic_write_via
 
 DATASET_NPZ = "dataset.npz"

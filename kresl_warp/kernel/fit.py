@@ -36,7 +36,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from kresl_warp.cli.common import BadInput
+from kresl_warp.errors import BadInput
 from kresl_warp.config import atomic_write_text, save_config, to_dict
 from kresl_warp.kernel.dataset import KernelDataset, split_by_segments, subsample_targets, torch_columns
 from kresl_warp.kernel.model import (

@@ -37,7 +37,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from kresl_warp.cli.common import BadInput
+from kresl_warp.errors import BadInput
 from kresl_warp.config import atomic_write_via
 
 VARIANTS = ("base", "ind", "ext")
