@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import typer
 
 from kresl_warp.errors import BadInput
 
-__all__ = ["BadInput", "fail", "check_device", "check_out_file", "run_guarded"]
+__all__ = ["BadInput", "fail", "check_device", "check_out_file", "run_guarded", "guard", "guard_app",
+           "interrupted"]
 
 
 def fail(message: str) -> None:
@@ -35,9 +37,10 @@ def check_device(device: str) -> str:
 
 
 def check_out_file(path: Path, force: bool) -> None:
-    """Refuse to overwrite an existing output unless ``--force``."""
-    if path.exists() and not force:
-        fail(f"{path} exists; pass --force to overwrite it")
+    """Refuse a folder, an existing file (unless ``--force``) or an unwritable place as an output file."""
+    from kresl_warp import checks
+
+    run_guarded(checks.out_file, path, force)
 
 
 def run_guarded(fn, *args, **kwargs):
@@ -47,3 +50,38 @@ def run_guarded(fn, *args, **kwargs):
     except BadInput as exc:
         fail(str(exc))
 
+
+
+def interrupted(message: str) -> None:
+    """Ctrl-C: print ``interrupted: message`` (what was saved) on stderr and exit with code 130."""
+    typer.echo(f"interrupted: {message}", err=True)
+    raise typer.Exit(code=130)
+
+
+def guard(fn):
+    """Wrap a command: a :class:`BadInput` from anywhere in it becomes one ``error:`` line and exit
+    code 2; a Ctrl-C the command does not handle itself, one ``interrupted:`` line and exit 130."""
+    if getattr(fn, "_kresl_guarded", False):
+        return fn
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except BadInput as exc:
+            fail(str(exc))
+        except KeyboardInterrupt:
+            interrupted("stopped before anything was saved")
+
+    wrapper._kresl_guarded = True
+    return wrapper
+
+
+def guard_app(app: typer.Typer) -> typer.Typer:
+    """:func:`guard` every command of ``app`` and of its sub-apps (Typer reads the signature
+    through ``functools.wraps``, so options and help stay as declared)."""
+    for info in app.registered_commands:
+        info.callback = guard(info.callback)
+    for group in app.registered_groups:
+        guard_app(group.typer_instance)
+    return app
