@@ -54,10 +54,14 @@ class Terrain:
         self.params = self.Params() if params is None else params
         """Typed parameters (a ``Params`` instance); validated on construction."""
         self.validate()
+        self.check_size()
 
     # -- interface -------------------------------------------------------------------------
     def validate(self) -> None:
         """Raise :class:`BadInput` (one line) if a parameter is out of range. Default: no checks."""
+
+    def check_size(self) -> None:
+        """Raise :class:`BadInput` if building the course would not fit in memory. Default: fits."""
 
     def mesh(self) -> trimesh.Trimesh:
         """The whole course in the world frame (z up, metres), moving parts in their rest pose."""

@@ -219,6 +219,21 @@ class HeightfieldTerrain(Terrain):
     def build_grid(self) -> HeightGrid:
         raise NotImplementedError
 
+    def grid_extent(self) -> tuple[float, float, float]:
+        """(length in x, width in y, spacing) of the grid [m], known before it is built. Default:
+        the ``size_x``, ``size_y`` and ``resolution`` parameters."""
+        p = self.params
+        return p.size_x, p.size_y, p.resolution
+
+    def check_size(self) -> None:
+        """Refuse, before sampling it, a grid that would not fit in memory (a fine ``resolution``)."""
+        from kresl_warp import checks
+
+        lx, ly, dx = self.grid_extent()
+        points = (lx / dx + 1.0) * (ly / dx + 1.0)
+        checks.memory(f"the {self.name} heightfield ({points:.3g} grid points at resolution {dx:g} m)",
+                      points * checks.GRID_BYTES_PER_POINT)
+
     @property
     def grid(self) -> HeightGrid:
         """The cached :class:`HeightGrid` of this course."""

@@ -60,6 +60,10 @@ def parse_overrides(cls: type[Terrain], overrides: dict[str, str] | None):
         if key not in names:
             raise BadInput(f"{cls.name} has no parameter {key!r}; it has: {', '.join(names)}")
         values[key] = _parse_value(cls.name, key, str(text), hints[key])
+        if key == "seed":  # one rule for every seed
+            from kresl_warp.checks import seed
+
+            seed(values[key], f"{cls.name}: seed")
     return cls.Params(**values)
 
 

@@ -67,6 +67,10 @@ class Sinusoidal(HeightfieldTerrain):
         self.grid  # noqa: B018 - builds and caches the grid and the amplitude
         return self._amplitude
 
+    def grid_extent(self) -> tuple[float, float, float]:
+        p = self.params
+        return p.periods * p.wavelength, p.width, p.resolution
+
     def build_grid(self) -> HeightGrid:
         p = self.params
         k = 2.0 * math.pi / p.wavelength

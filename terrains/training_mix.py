@@ -156,6 +156,10 @@ class TrainingMix(HeightfieldTerrain):
         return iy * p.tiles_x + ix
 
     # -- ground ---------------------------------------------------------------------------
+    def grid_extent(self) -> tuple[float, float, float]:
+        p = self.params
+        return p.tiles_x * p.tile_size, p.tiles_y * p.tile_size, p.resolution
+
     def build_grid(self) -> HeightGrid:
         p = self.params
         b, q = self._bumps(), self._perlin()
