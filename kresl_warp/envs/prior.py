@@ -15,7 +15,6 @@ the command). The environment calls the prior under ``torch.no_grad`` and never 
 from __future__ import annotations
 
 import math
-import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -84,13 +83,9 @@ def _is_torchscript(path: Path) -> bool:
     """Whether ``path`` is a TorchScript archive (a zip holding ``<name>/constants.pkl``).
 
     Reads only the zip directory; nothing in the file is unpickled or run."""
-    try:
-        if not zipfile.is_zipfile(path):
-            return False
-        with zipfile.ZipFile(path) as z:
-            return any(n.endswith("/constants.pkl") for n in z.namelist())
-    except (OSError, zipfile.BadZipFile):
-        return False
+    from kresl_warp.checks import describe_file
+
+    return describe_file(path) == "a TorchScript archive"
 
 
 def load_prior(path: str | Path, device: str) -> nn.Module:
@@ -107,9 +102,10 @@ def load_prior(path: str | Path, device: str) -> nn.Module:
     """
     from kresl_warp.kernel.model import load_kernel
 
-    path = Path(path)
-    if not path.is_file():
-        raise BadInput(f"kernel file {path} not found")
+    from kresl_warp.checks import require_file
+    from kresl_warp.kernel.model import KERNEL_EXPECTED
+
+    path = require_file(Path(path), "kernel file", KERNEL_EXPECTED, inside="kernel.pt")
     if _is_torchscript(path):
         raise BadInput(f"{path} is not a kresl kernel checkpoint (a TorchScript archive; only "
                        "`kresl fit-kernel` checkpoints are loaded, since TorchScript runs code from the file)")

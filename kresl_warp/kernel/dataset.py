@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from kresl_warp.checks import describe_file
 from kresl_warp.errors import BadInput
 from kresl_warp.config import atomic_write_text, atomic_write_via
 
@@ -147,7 +148,8 @@ def load_dataset(path: str | os.PathLike) -> KernelDataset:
     npz_path, json_path = _locate(path)
     folder = npz_path.parent
     if not folder.is_dir():
-        raise BadInput(f"dataset folder {folder} not found")
+        raise BadInput(f"dataset folder {folder} not found" if not folder.exists() else
+                       f"--data {folder} is {describe_file(folder)}; give the folder `kresl collect` wrote")
     for p in (npz_path, json_path):
         if not p.is_file():
             raise BadInput(f"dataset {folder} has no {p.name}")
@@ -161,6 +163,9 @@ def load_dataset(path: str | os.PathLike) -> KernelDataset:
         with np.load(npz_path, allow_pickle=False) as z:
             arrays = {name: z[name] for name in z.files}
     except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as exc:
+        kind = describe_file(npz_path)
+        if kind != "a NumPy .npz archive":
+            raise BadInput(f"{npz_path} is {kind}, not the NumPy .npz archive that `kresl collect` writes") from None
         first = (str(exc).splitlines() or [""])[0][:100]
         raise BadInput(f"{npz_path}: cannot read ({type(exc).__name__}: {first})") from None
     return KernelDataset(validate_arrays(arrays, str(npz_path)), meta, folder)

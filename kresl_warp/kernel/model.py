@@ -37,7 +37,10 @@ from typing import Any
 import torch
 from torch import nn
 
+from kresl_warp.checks import require_file, unreadable
 from kresl_warp.errors import BadInput
+
+KERNEL_EXPECTED = "the kernel.pt that `kresl fit-kernel` writes"
 from kresl_warp.config import atomic_write_via
 
 VARIANTS = ("base", "ind", "ext")
@@ -295,12 +298,11 @@ def load_kernel(path: str | os.PathLike, device: str | torch.device = "cpu") -> 
     variant, keys or tensor shapes do not match a kernel."""
     path = Path(path)
     dev = resolve_device(device) if isinstance(device, str) else device
-    if not path.is_file():
-        raise BadInput(f"kernel checkpoint {path} not found")
+    require_file(path, "kernel checkpoint", KERNEL_EXPECTED, inside="kernel.pt")
     try:
         obj = torch.load(path, map_location=dev, weights_only=True)
     except Exception as exc:  # corrupt zip, pickle refused by weights_only, truncated file, ...
-        raise BadInput(f"{path} is not a readable kernel checkpoint ({_one_line(exc)})") from None
+        raise unreadable(path, "kernel checkpoint", KERNEL_EXPECTED, exc) from None
     bad = f"{path} is not a kresl kernel checkpoint"
     if not isinstance(obj, dict) or obj.get("format") != CHECKPOINT_FORMAT:
         raise BadInput(f"{bad} (foreign file: {type(obj).__name__} without format {CHECKPOINT_FORMAT!r})")
