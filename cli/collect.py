@@ -6,7 +6,8 @@ from pathlib import Path
 
 import typer
 
-from kresl_warp.cli.common import check_device, fail
+from kresl_warp import checks
+from kresl_warp.cli.common import check_device, fail, interrupted
 
 
 def collect(
@@ -14,7 +15,7 @@ def collect(
     envs: int = typer.Option(16, help="Parallel envs"),
     workers: int = typer.Option(0, help="QP worker processes (0: main process)"),
     gait: str = typer.Option("trot", help="walk | trot | bound"),
-    stance: float = typer.Option(0.2, help="Stance duration t_stance [s]"),
+    stance: float = typer.Option(0.2, help="Stance duration t_stance \\[s] (0.05 to 1)"),
     variations: str = typer.Option("none", help="none | ext (random step or ride height per target)"),
     seed: int = typer.Option(0),
     out: Path = typer.Option(Path("data/trot"), help="Output folder (dataset.npz + dataset.json)"),
@@ -32,15 +33,17 @@ def collect(
         fail(f"--workers must be >= 0, got {workers}")
     if gait not in GAITS:
         fail(f"unknown gait {gait!r}; choose one of {', '.join(GAITS)}")
-    if not stance > 0:
-        fail(f"--stance must be > 0, got {stance}")
+    checks.number("--stance", stance, ge=0.05, le=1.0)
+    checks.seed(seed)
     if variations not in ("none", "ext"):
         fail(f"--variations must be 'none' or 'ext', got {variations!r}")
-    if out.exists() and not out.is_dir():
-        fail(f"--out {out} is a file; give a folder")
+    checks.out_dir(out)
     if (out / "dataset.npz").exists() and not force:
         fail(f"{out / 'dataset.npz'} exists; pass --force to overwrite it")
     device = check_device(device)
+    checks.memory(f"collect --envs {envs} --targets {targets}", checks.world_bytes(envs)
+                  + targets * checks.SAMPLES_PER_TARGET * checks.BYTES_PER_SAMPLE, device)
+    checks.remove_stale_temps(out)
 
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -64,8 +67,13 @@ def collect(
                   TimeElapsedColumn()) as bar:
         task = bar.add_task("targets", total=targets)
         data, stats = run_collect(cfg, progress=report)
+    if not stats.complete and stats.kept_segments == 0:
+        interrupted(f"no target was reached yet; nothing written to {out}")
     write_dataset(out, data, stats, cfg)
     save_config(cfg, out / "collect_config.json")
+    if not stats.complete:
+        interrupted(f"saved the {stats.kept_segments} of {targets} targets reached ({stats.samples} samples) to "
+                    f"{out / 'dataset.npz'}, marked \"complete\": false in dataset.json")
     typer.echo(
         f"{stats.samples} samples ({stats.samples * cfg.sim.control_dt / 3600:.2f} h) from {stats.kept_segments} "
         f"targets; {stats.falls} falls, {stats.timeouts} timeouts, {stats.blowups} blow-ups; "

@@ -72,6 +72,8 @@ class CollectStats:
     control_steps: int = 0
     wall_s: float = 0.0
     blowups: int = 0
+    complete: bool = True
+    """False when Ctrl-C stopped the collection: the dataset holds the targets reached until then."""
 
 
 def _git_commit() -> str:
@@ -83,7 +85,10 @@ def _git_commit() -> str:
 
 
 def collect(cfg: CollectConfig, progress=None) -> tuple[dict[str, np.ndarray], CollectStats]:
-    """Run the expert until ``cfg.targets`` segments are complete; returns (arrays, stats)."""
+    """Run the expert until ``cfg.targets`` segments are complete; returns (arrays, stats).
+
+    Ctrl-C (KeyboardInterrupt) stops it early: the segments completed by then are returned, with
+    ``stats.complete`` False."""
     from kresl_warp.sim import World
 
     if cfg.variations not in ("none", "ext"):
@@ -165,13 +170,16 @@ def collect(cfg: CollectConfig, progress=None) -> tuple[dict[str, np.ndarray], C
                     f"collection is not making progress: {stats.falls} falls and {stats.timeouts} timeouts "
                     f"for {stats.kept_segments} targets reached"
                 )
+    except KeyboardInterrupt:
+        stats.complete = False
     finally:
         expert.close()
     stats.blowups = int(world.blowup_count.numpy().sum())
     stats.wall_s = time.perf_counter() - t0
 
-    data = {k: np.concatenate(v) for k, v in rows.items()}
-    kept = np.array([keep.get(int(s), False) for s in np.unique(data["segment"])])
+    steps = min(len(v) for v in rows.values())  # a Ctrl-C may land between two appends of a step
+    data = {k: np.concatenate(v[:steps]) if steps else np.zeros(0) for k, v in rows.items()}
+    kept = np.array([keep.get(int(s), False) for s in np.unique(data["segment"])], dtype=bool)
     kept_ids = np.unique(data["segment"])[kept][: cfg.targets]
     mask = np.isin(data["segment"], kept_ids)
     stats.dropped_samples = int((~mask).sum())
@@ -187,6 +195,7 @@ def write_dataset(out: Path, data: dict[str, np.ndarray], stats: CollectStats, c
     meta = {
         "config": to_dict(cfg),
         "commit": _git_commit(),
+        "complete": stats.complete,
         "counts": {**to_dict(stats)},
         "hours": stats.samples * cfg.sim.control_dt / 3600.0,
         "columns": {k: list(v.shape[1:]) for k, v in data.items()},
