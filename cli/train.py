@@ -7,6 +7,7 @@ from pathlib import Path
 
 import typer
 
+from kresl_warp import checks
 from kresl_warp.cli.common import BadInput, check_device, fail
 
 
@@ -55,7 +56,7 @@ def train(
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its checkpoint"),
     init: Path = typer.Option(None, "--init", help="Start the actor from this policy file or training checkpoint "
                               "(same preset architecture; critic and optimizer fresh), e.g. to train a shipped "
-                              "agent on"),
+                              "agent further"),
     preset: str = typer.Option(None, "--preset", help="paper (the SPEC's PPO numbers) or fast (GPU-scaled); "
                                "default fast"),
     terrain: str = typer.Option(None, "--terrain", help="Training terrain (default training_mix)"),
@@ -79,10 +80,13 @@ def train(
             _launch_torchrun(gpus)  # re-runs this command once per GPU; does not return
         if push_stride is not None and push_stride < 1:
             raise BadInput(f"--push-stride must be >= 1, got {push_stride}")
-        if minutes is not None and minutes <= 0:
-            raise BadInput(f"--minutes must be > 0, got {minutes}")
+        if minutes is not None:
+            checks.number("--minutes", minutes, gt=0, le=1e6)
         if envs is not None and envs <= 0:
             raise BadInput(f"--envs must be > 0, got {envs}")
+        if seed is not None:
+            checks.seed(seed)
+        checks.out_dir(out)
         total = tr.parse_steps(steps) if steps is not None else None
         if preset is not None and preset not in tr.PRESETS:
             raise BadInput(f"unknown preset {preset!r}; choose one of {', '.join(tr.PRESETS)}")
@@ -122,6 +126,8 @@ def train(
                                    total_steps=total or 20_000_000, terrain=terrain or "training_mix")
             if init is not None:
                 cfg.init_policy = str(tr.check_init_policy(init, cfg).resolve())
+        checks.memory(f"train --envs {cfg.num_envs}", checks.world_bytes(cfg.num_envs)
+                      + cfg.rollout_steps * checks.ROLLOUT_BYTES_PER_STEP, dev)
         import warp as wp
 
         from kresl_warp.envs.prior import load_prior
@@ -149,4 +155,4 @@ def train(
         typer.echo(f"interrupted: checkpoint saved at iteration {result.iteration} in {out}", err=True)
         raise typer.Exit(code=130)
     typer.echo(f"done: {result.iteration} iterations, {result.env_steps:,} env steps; policy.onnx, policy.pt and "
-               f"learning_curve.png in {out}", err=True)
+               f"learning_curve.png in {out}; evaluate it with `kresl eval --agent {out}`", err=True)

@@ -295,6 +295,13 @@ def check_run_dir(out: Path, resume: bool) -> None:
             load_train_config(out / CONFIG)
         except (BadInput, ValueError, OSError, TypeError) as exc:
             raise BadInput(f"--resume: {out / CONFIG} is not a kresl train configuration ({exc})") from None
+        from kresl_warp.checks import remove_stale_temps
+
+        for d in (out, out / "checkpoints"):  # what a save killed midway left
+            remove_stale_temps(d)
+        ckpt = _load_weights(out / CHECKPOINT, "cpu")  # before the world is built, not after
+        if ckpt.get("format") != RUN_KIND or not isinstance(ckpt.get("alg"), dict):
+            raise BadInput(f"--resume: {out / CHECKPOINT} is not a kresl train checkpoint (it is a policy file)")
         return
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise BadInput(f"{out} exists and is not empty; pass --resume to continue a run there, or choose another --out")
@@ -325,16 +332,31 @@ POLICY_KIND = "kresl-policy"
 """``format`` of a slim policy file (actor weights + its rsl-rl config), see :func:`save_policy`."""
 
 
+POLICY_EXPECTED = f"a `kresl train` run folder, its {CHECKPOINT}, checkpoints/iter_*.pt or {BEST_POLICY}"
+"""The policy files :func:`load_policy` reads (``policy.pt`` and ``policy.onnx`` are exports for
+deployment: TorchScript would run code from the file, so kresl does not load them)."""
+
+
 def _load_weights(path: Path, device: str) -> dict:
-    """``torch.load(path, weights_only=True)``; a missing, corrupt or foreign file is a :class:`BadInput`."""
-    if not path.is_file():
+    """``torch.load(path, weights_only=True)``; a missing, corrupt or foreign file is a :class:`BadInput`
+    that says what the file is and which one to pass."""
+    from kresl_warp.checks import describe_file, unreadable
+
+    if not path.exists():
         raise BadInput(f"policy checkpoint {path} does not exist")
+    kind = describe_file(path)
+    if kind in ("a TorchScript archive", "an ONNX model"):
+        run = path.parent if (path.parent / CHECKPOINT).is_file() else None
+        use = f"pass {run} (or {run / BEST_POLICY})" if run is not None else f"pass {POLICY_EXPECTED}"
+        raise BadInput(f"{path} is {kind}, the deployment export of `kresl train`, which kresl does not load; {use}")
+    if not path.is_file():
+        raise BadInput(f"{path} is {kind}; expected {POLICY_EXPECTED}")
     try:
         obj = torch.load(path, map_location=device, weights_only=True)
     except Exception as exc:  # truncated zip, refused pickle, ...
-        raise BadInput(f"{path} is not a readable checkpoint ({type(exc).__name__})") from None
+        raise unreadable(path, "checkpoint", POLICY_EXPECTED, exc) from None
     if not isinstance(obj, dict) or obj.get("format") not in (RUN_KIND, POLICY_KIND):
-        raise BadInput(f"{path} is not a kresl train checkpoint or policy file")
+        raise BadInput(f"{path} is not a kresl train checkpoint or policy file; expected {POLICY_EXPECTED}")
     return obj
 
 
