@@ -10,7 +10,8 @@ from pathlib import Path
 
 import typer
 
-from kresl_warp.cli.common import fail, run_guarded
+from kresl_warp import checks
+from kresl_warp.cli.common import fail, interrupted, run_guarded
 
 STUDIES = ("targets",)
 
@@ -40,10 +41,10 @@ def fit_kernel(
         fail(f"--epochs must be > 0, got {epochs}")
     if seeds <= 0:
         fail(f"--seeds must be > 0, got {seeds}")
-    if not lr > 0:
-        fail(f"--lr must be > 0, got {lr}")
+    checks.number("--lr", lr, gt=0, le=1)
+    checks.seed(seed, count=seeds)
     if init is not None and not init.is_file():
-        fail(f"--init {init} is not a file")
+        fail(f"--init {init} is {checks.describe_file(init)}, not a kernel file")
     if init is not None and (tune or study):
         fail("--init cannot be combined with --tune or --study")
     if keep_every < 0:
@@ -54,11 +55,31 @@ def fit_kernel(
         fail(f"unknown --study {study!r}; choose one of {', '.join(STUDIES)}")
     if tune and study:
         fail("--tune and --study cannot be combined")
-    if out.exists() and not out.is_dir():
-        fail(f"--out {out} exists and is not a folder")
+    checks.out_dir(out)
     if out.exists() and not force:
         fail(f"{out} exists; pass --force to overwrite it")
-    run_guarded(_run, variant, data, out, epochs, seed, seeds, tune, study, device, keep_every, init, lr)
+    fresh = not out.exists()
+    try:
+        run_guarded(_run, variant, data, out, epochs, seed, seeds, tune, study, device, keep_every, init, lr)
+    except KeyboardInterrupt:
+        kept = sorted(out.rglob("kernel.pt")) if out.is_dir() else []
+        interrupted(f"{', '.join(map(str, kept))} hold(s) the best epoch so far (metrics.json: \"complete\": false)"
+                    if kept else f"stopped before the first epoch finished; no kernel in {out}")
+    except typer.Exit as exc:
+        if exc.exit_code == 2 and fresh and out.is_dir():  # refused after it started: leave no partial --out
+            import shutil
+
+            shutil.rmtree(out, ignore_errors=True)
+        raise
+
+
+def _clear_earlier_run(out: Path) -> None:
+    """``--force`` into an earlier fit: drop its kept epochs (``epochs/epoch_*.pt``, also per seed)
+    and the temp files a killed save left, so that what --out holds is this run's."""
+    for p in list(out.glob("epochs/epoch_*.pt")) + list(out.glob("seed_*/epochs/epoch_*.pt")):
+        p.unlink()
+    for d in (out, *out.glob("seed_*")):
+        checks.remove_stale_temps(d)
 
 
 def _run(variant, data, out, epochs, seed, seeds, tune, study, device, keep_every, init, lr) -> None:
@@ -72,6 +93,7 @@ def _run(variant, data, out, epochs, seed, seeds, tune, study, device, keep_ever
     if tune:
         kfit.require_optuna()
     ds = load_dataset(data)
+    _clear_earlier_run(out)
     cfg = kfit.FitConfig(variant=variant, epochs=epochs, seed=seed, device=device, data=str(data), keep_every=keep_every,
                           init="" if init is None else str(init), lr=lr)
     cfg.check()
