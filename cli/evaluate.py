@@ -16,7 +16,8 @@ from pathlib import Path
 
 import typer
 
-from kresl_warp.cli.common import BadInput, check_device, fail
+from kresl_warp import checks
+from kresl_warp.cli.common import BadInput, check_device, fail, interrupted
 from kresl_warp.config import atomic_write_text
 from kresl_warp.evaluation.plan import TIME_PER_TARGET
 
@@ -116,6 +117,8 @@ def eval_cmd(
     together: bool = typer.Option(None, "--together/--separate", help="One world for all terrains (and one "
                                   "for kernel and kernel+agent together), or one per terrain and controller. "
                                   "Default: together on CUDA (launch-bound), separate on CPU or with --video"),
+    force: bool = typer.Option(False, "--force", help="Replace an earlier evaluation in --out and an existing "
+                               "--video file"),
 ) -> None:
     """Evaluate MPC, kernel and kernel + residual agent on the paper's terrains and under pushes."""
     import warp as wp
@@ -129,8 +132,8 @@ def eval_cmd(
             raise BadInput(f"--episodes must be >= 1, got {episodes}")
         if attempts < 1:
             raise BadInput(f"--attempts must be >= 1, got {attempts}")
-        if time_per_target <= 0:
-            raise BadInput(f"--time-per-target must be > 0, got {time_per_target}")
+        checks.number("--time-per-target", time_per_target, gt=0, le=600)
+        checks.seed(seed)
         if push_stride < 1:
             raise BadInput(f"--push-stride must be >= 1, got {push_stride}")
         if jobs is not None and jobs < 1:
@@ -155,6 +158,9 @@ def eval_cmd(
             raise BadInput(f"--video must name an .mp4 file, got {video}")
         if video is not None and not names:
             raise BadInput("--video renders a terrain episode; give --terrain too")
+        check_eval_out(out, force)
+        if video is not None:
+            checks.out_file(video, force, "--video")
         dev = check_device(device)
         if together is None:
             together = dev.startswith("cuda") and video is None
@@ -184,8 +190,40 @@ def eval_cmd(
                 raise BadInput(f"residual policy {agent} not found (train one with `kresl train`, or pass --agent)")
             policy = load_policy(agent, tdev)
         nworkers = _default_workers() if workers is None else workers
+        per_world = max(episodes * (len(names) if together else 1) if names else 0,
+                        attempts * len(pr.PUSH_FORCES) if pushes else 0) * (len(ctrls) if together else 1)
+        checks.memory(f"eval --episodes {episodes}", checks.world_bytes(per_world)
+                      * (jobs or default_jobs(dev, video is not None)), dev)
     except BadInput as exc:
         fail(str(exc))
+    checks.remove_stale_temps(out)
+    try:
+        _run_eval(out, terrains, ctrls, pushes, together, jobs, dev, video, push_stride, episodes, attempts,
+                  time_per_target, kernel, agent, policy, prior, seed, sets, nworkers, episode_range, shard,
+                  progress_file, overrides)
+    except KeyboardInterrupt:
+        parts = [d for d in (out / ".parts").glob("*") if (d / "eval.json").is_file()] if (out / ".parts").is_dir() else []
+        interrupted(f"{len(parts)} finished world(s) kept in {out / '.parts'}; the same command run again keeps "
+                    "them and runs the rest" if parts else f"nothing saved in {out} (eval.json is written at the end)")
+
+
+EVAL_OUTPUTS = ("eval.json", "eval.md", "trajectories_*.npz", "trajectories_*.png", "push_sweep.png")
+"""What ``kresl eval`` writes into ``--out``; an earlier run's are replaced only with ``--force``."""
+
+
+def check_eval_out(out: Path, force: bool) -> None:
+    """``--out`` must be a writable folder without an earlier evaluation in it (unless ``force``)."""
+    checks.out_dir(out)
+    earlier = [p.name for pat in EVAL_OUTPUTS for p in sorted(out.glob(pat))] if out.is_dir() else []
+    if earlier and not force:
+        raise BadInput(f"{out} holds an earlier evaluation ({', '.join(earlier[:3])}{', ...' if len(earlier) > 3 else ''}); "
+                       "pass --force to replace it, or choose another --out")
+
+
+def _run_eval(out, terrains, ctrls, pushes, together, jobs, dev, video, push_stride, episodes, attempts,
+              time_per_target, kernel, agent, policy, prior, seed, sets, nworkers, episode_range, shard,
+              progress_file, overrides) -> None:
+    from kresl_warp.evaluation import protocol as pr
 
     from rich.console import Console
     console = Console(stderr=True)
