@@ -6,7 +6,11 @@ from pathlib import Path
 
 import typer
 
+from kresl_warp import checks
 from kresl_warp.cli.common import BadInput, check_device, fail
+
+_DEVICE_HELP = "Warp device: cpu or cuda:N"
+_OUT_HELP = "Output folder (PNG + JSON)"
 
 analyze_app = typer.Typer(help="Kernel analyses: velocity tracking, unseen gaits, height commands.",
                           no_args_is_help=True)
@@ -28,14 +32,16 @@ def velocity(
     kernel: list[Path] = typer.Option([], "--kernel", help="Kernel checkpoint (repeat for several)"),
     mpc: bool = typer.Option(False, "--mpc", help="Include the MPC expert"),
     seconds: float = typer.Option(10.0, help="Seconds per command"),
-    device: str = typer.Option("cpu"),
-    out: Path = typer.Option(Path("runs/analysis"), help="Output folder"),
+    device: str = typer.Option("cpu", help=_DEVICE_HELP),
+    out: Path = typer.Option(Path("runs/analysis"), help=_OUT_HELP),
 ) -> None:
     """Realised vs commanded velocity, one command varied and the others zero."""
     if not kernel and not mpc:
         fail("give at least one --kernel or --mpc")
     if not seconds > 3.0:
         fail(f"--seconds must be > 3 (3 s settle), got {seconds}")
+    checks.number("--seconds", seconds, gt=3, le=3600)
+    checks.out_dir(out)
     for k in kernel:
         _check_kernel(k)
     device = check_device(device)
@@ -52,15 +58,15 @@ def velocity(
 
 @analyze_app.command("gaits")
 def gaits(
-    kernel: Path = typer.Option(..., help="kernel-ind checkpoint"),
-    seconds: float = typer.Option(10.0),
-    device: str = typer.Option("cpu"),
-    out: Path = typer.Option(Path("runs/analysis")),
+    kernel: Path = typer.Option(..., help="kernel-ind checkpoint (kresl fit-kernel --variant ind)"),
+    seconds: float = typer.Option(10.0, help="Seconds each gait is driven"),
+    device: str = typer.Option("cpu", help=_DEVICE_HELP),
+    out: Path = typer.Option(Path("runs/analysis"), help=_OUT_HELP),
 ) -> None:
     """kernel-ind driving walk and bound (never seen in the trot data): contacts vs schedule."""
     _check_kernel(kernel, "ind")
-    if not seconds > 0:
-        fail(f"--seconds must be > 0, got {seconds}")
+    checks.number("--seconds", seconds, gt=0, le=3600)
+    checks.out_dir(out)
     device = check_device(device)
     from kresl_warp.analysis import gait_transfer
 
@@ -71,12 +77,13 @@ def gaits(
 
 @analyze_app.command("ext")
 def ext(
-    kernel: Path = typer.Option(..., help="kernel-ext checkpoint"),
-    device: str = typer.Option("cpu"),
-    out: Path = typer.Option(Path("runs/analysis")),
+    kernel: Path = typer.Option(..., help="kernel-ext checkpoint (kresl fit-kernel --variant ext)"),
+    device: str = typer.Option("cpu", help=_DEVICE_HELP),
+    out: Path = typer.Option(Path("runs/analysis"), help=_OUT_HELP),
 ) -> None:
     """kernel-ext following ride-height and step-height commands."""
     _check_kernel(kernel, "ext")
+    checks.out_dir(out)
     device = check_device(device)
     from kresl_warp.analysis import ext_following
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import typer
 
+from kresl_warp import checks
 from kresl_warp.cli.common import check_device, fail
 
 
@@ -17,24 +18,23 @@ def bench(
     seconds: float = typer.Option(3.0, help="Timed seconds per measurement"),
     terrain: str = typer.Option("flat", help="Terrain to stand on (see `kresl terrain list`)"),
     out: Path = typer.Option(None, help="Write the results as JSON here"),
+    force: bool = typer.Option(False, "--force", help="Overwrite an existing --out file"),
 ) -> None:
     """Bare physics steps/s (Newton alone) and full control steps/s (command generator + gait +
     IK + 5x PD/physics), their ratio, env-steps/s, GPU memory and compile time."""
     for n in envs:
         if n <= 0:
             fail(f"--envs must be > 0, got {n}")
-    if not seconds > 0:
-        fail(f"--seconds must be > 0, got {seconds}")
+    checks.number("--seconds", seconds, gt=0, le=3600)
+    if out is not None:
+        checks.out_file(out, force)
     device = check_device(device)
+    checks.memory(f"bench --envs {max(envs)}", checks.world_bytes(max(envs)), device)
     terrain_obj = None
     if terrain != "flat":
-        from kresl_warp.cli.common import BadInput
         from kresl_warp.terrains.registry import make_terrain
 
-        try:
-            terrain_obj = make_terrain(terrain)
-        except BadInput as exc:
-            fail(str(exc))
+        terrain_obj = make_terrain(terrain)
 
     from rich.console import Console
     from rich.table import Table
@@ -42,11 +42,15 @@ def bench(
     from kresl_warp.bench import run_bench
 
     console = Console(stderr=True)
+    from kresl_warp.config import atomic_write_text
+
     results = []
     for n in envs:
         with console.status(f"[bold]bench {n} envs on {device}[/]") as status:
             r = run_bench(device, n, seconds, terrain=terrain_obj, progress=lambda m: status.update(f"{n} envs: {m}"))
         results.append(r)
+        if out is not None:  # as they come: a Ctrl-C or a crash keeps the sizes measured so far
+            atomic_write_text(out, json.dumps([dataclasses.asdict(r) for r in results], indent=2) + "\n")
 
     table = Table(title=f"kresl bench — {results[0].device_name} ({device}), terrain {terrain}")
     for col in ("envs", "physics steps/s", "control (phys steps/s)", "ratio", "env-steps/s", "GPU MB", "build s",
@@ -59,7 +63,3 @@ def bench(
             f"{r.build_s:.1f}", f"{r.compile_s:.1f}", str(r.blowups), str(r.falls),
         )
     Console(width=150).print(table)
-    if out is not None:
-        from kresl_warp.config import atomic_write_text
-
-        atomic_write_text(out, json.dumps([dataclasses.asdict(r) for r in results], indent=2) + "\n")
