@@ -44,7 +44,7 @@ def fit_kernel(
     checks.number("--lr", lr, gt=0, le=1)
     checks.seed(seed, count=seeds)
     if init is not None and not init.is_file():
-        fail(f"--init {init} is {checks.describe_file(init)}, not a kernel file")
+        fail(f"--init {init} is not a file ({checks.describe_file(init)}); expected a kernel.pt of `kresl fit-kernel`")
     if init is not None and (tune or study):
         fail("--init cannot be combined with --tune or --study")
     if keep_every < 0:

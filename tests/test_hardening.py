@@ -486,6 +486,6 @@ def test_files_of_the_wrong_kind_say_what_they_are(tmp_path):
     refused([*base, "--kernel", str(folder)], f"is a folder, not a file; expected the kernel.pt that `kresl "
             f"fit-kernel` writes; pass {folder / 'kernel.pt'}", e)
     refused(["fit-kernel", "--data", str(ds), "--out", str(tmp_path / "k")],
-            "dataset.npz is a text file, not the NumPy .npz archive that `kresl collect` writes", e)
+            "dataset.npz: cannot read (a text file, not the NumPy .npz archive that `kresl collect` writes)", e)
     refused(["analyze", "gaits", "--kernel", str(text_pt), "--out", str(tmp_path / "a")], "it is a text file", e)
     assert not (tmp_path / "e").exists() and not (tmp_path / "k").exists()

@@ -165,7 +165,8 @@ def load_dataset(path: str | os.PathLike) -> KernelDataset:
     except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as exc:
         kind = describe_file(npz_path)
         if kind != "a NumPy .npz archive":
-            raise BadInput(f"{npz_path} is {kind}, not the NumPy .npz archive that `kresl collect` writes") from None
+            raise BadInput(f"{npz_path}: cannot read ({kind}, not the NumPy .npz archive that `kresl collect` "
+                           "writes)") from None
         first = (str(exc).splitlines() or [""])[0][:100]
         raise BadInput(f"{npz_path}: cannot read ({type(exc).__name__}: {first})") from None
     return KernelDataset(validate_arrays(arrays, str(npz_path)), meta, folder)
