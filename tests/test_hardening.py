@@ -31,6 +31,11 @@ def md5s(*roots: Path) -> dict[str, str]:
     return out
 
 
+def out_for(args: list[str], tmp_path: Path) -> Path:
+    """A new ``--out`` for ``kresl ARGS``: a mesh file for ``terrain``, else a folder."""
+    return tmp_path / ("p.glb" if "terrain" in args else "o")
+
+
 def earlier(tmp_path: Path) -> Path:
     """A folder of earlier outputs that no refused command may touch."""
     d = tmp_path / "earlier"
@@ -54,6 +59,13 @@ def refused(args: list[str], needle: str, *keep: Path, env: dict | None = None) 
     return errors[0]
 
 
+def refused_into_a_new_out(args: list[str], needle: str, tmp_path: Path) -> None:
+    """:func:`refused` beside earlier outputs, into a new ``--out`` that must not appear."""
+    out = out_for(args, tmp_path)
+    refused([*args, "--out", str(out)], needle, earlier(tmp_path))
+    assert not out.exists()
+
+
 # ------------------------------------------------------------------ #21 item 3: errors in the core
 def test_core_never_imports_the_cli():
     from kresl_warp.cli import common
@@ -74,11 +86,7 @@ def test_core_never_imports_the_cli():
     ["terrain", "export", "perlin", "--set", "resolution=0.0001"],
 ])
 def test_requests_that_cannot_fit_are_refused_with_the_estimate(args, tmp_path):
-    e = earlier(tmp_path)
-    out = ["--out", str(tmp_path / ("p.glb" if "terrain" in args else "o"))]
-    line = refused([*args, *out], "needs about", e)
-    assert "of memory, more than the" in line
-    assert not (tmp_path / "o").exists() and not (tmp_path / "p.glb").exists()
+    refused_into_a_new_out(args, "of memory, more than the", tmp_path)
 
 
 @pytest.mark.parametrize("args", [
@@ -89,8 +97,7 @@ def test_requests_that_cannot_fit_are_refused_with_the_estimate(args, tmp_path):
     ["train", "--kernel", str(KERNEL), "--envs", "64", "--device", "cpu"],
 ])
 def test_memory_limit_env_var_lowers_the_limit(args, tmp_path):
-    e = earlier(tmp_path)
-    out = tmp_path / ("p.glb" if "terrain" in args else "o")
+    e, out = earlier(tmp_path), out_for(args, tmp_path)
     line = refused([*args, "--out", str(out)], "needs about", e, env={checks.MEMORY_LIMIT_ENV: "1000000"})
     assert checks.MEMORY_LIMIT_ENV in line and "977 KiB" in line
     assert not out.exists()
@@ -122,10 +129,7 @@ def test_memory_helper(monkeypatch):
     (["terrain", "export", "perlin", "--set", "resolution=nan"], "needs a finite number"),
 ])
 def test_non_finite_numbers_are_refused(args, needle, tmp_path):
-    e = earlier(tmp_path)
-    out = tmp_path / ("p.glb" if "terrain" in args else "o")
-    refused([*args, "--out", str(out)], needle, e)
-    assert not out.exists()
+    refused_into_a_new_out(args, needle, tmp_path)
 
 
 # ------------------------------------------------------------------ 3. seeds
@@ -138,10 +142,7 @@ def test_non_finite_numbers_are_refused(args, needle, tmp_path):
     (["terrain", "export", "perlin", "--set", "seed=-1"], "perlin: seed must be an integer in [0, 4294967295]"),
 ])
 def test_negative_seeds_are_refused_by_one_rule(args, needle, tmp_path):
-    e = earlier(tmp_path)
-    out = tmp_path / ("p.glb" if "terrain" in args else "o")
-    refused([*args, "--out", str(out)], needle, e)
-    assert not out.exists()
+    refused_into_a_new_out(args, needle, tmp_path)
 
 
 # ------------------------------------------------------------------ 4. outputs checked up front
