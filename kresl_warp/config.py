@@ -22,6 +22,9 @@ LEG_NAMES = ("FR", "FL", "RR", "RL")
 JOINT_NAMES = tuple(f"{leg}_{part}_joint" for leg in LEG_NAMES for part in ("hip", "thigh", "calf"))
 """The 12 actuated joints in model order."""
 
+SEED = {"ge": 0, "lt": 2**31}
+"""Field metadata of a seed (:mod:`kresl_warp.overrides` checks it): numpy, torch and Warp all take it."""
+
 NUM_LEGS = 4
 NUM_JOINTS = 12
 
@@ -33,11 +36,11 @@ STAND_Q = (0.0, 0.9, -1.8)
 class PDConfig:
     """Joint PD at 1 kHz: ``tau = Kp (q* - q) - Kd qd`` clamped to the motor limit (SPEC)."""
 
-    kp: tuple[float, float, float] = (100.0, 100.0, 100.0)
+    kp: tuple[float, float, float] = field(default=(100.0, 100.0, 100.0), metadata={"ge": 0})
     """Proportional gains for (abductor, hip, knee) [N m / rad]."""
-    kd: tuple[float, float, float] = (1.0, 2.0, 2.0)
+    kd: tuple[float, float, float] = field(default=(1.0, 2.0, 2.0), metadata={"ge": 0})
     """Derivative gains for (abductor, hip, knee) [N m s / rad]."""
-    torque_limit: float = 33.5
+    torque_limit: float = field(default=33.5, metadata={"gt": 0})
     """Motor torque limit [N m]."""
 
 
@@ -128,21 +131,21 @@ class CommandConfig:
 class LPFConfig:
     """Low-pass filter on the residual only: ``r_lpf = alpha r + (1 - alpha) r_lpf_prev``."""
 
-    alpha: float = 0.1
+    alpha: float = field(default=0.1, metadata={"gt": 0, "le": 1})
 
 
 @dataclass
 class PushConfig:
     """Horizontal pushes at a random trunk point (SPEC training distribution)."""
 
-    interval: tuple[float, float] = (5.0, 8.0)
+    interval: tuple[float, float] = field(default=(5.0, 8.0), metadata={"gt": 0, "ordered": True})
     """Time between pushes, uniform [s]."""
-    force: tuple[float, float] = (100.0, 350.0)
+    force: tuple[float, float] = field(default=(100.0, 350.0), metadata={"ge": 0, "ordered": True})
     """Force magnitude, uniform [N]."""
-    duration: float = 0.3
+    duration: float = field(default=0.3, metadata={"gt": 0})
     """Push duration [s]."""
     enabled: bool = False
-    substep_stride: int = 1
+    substep_stride: int = field(default=1, metadata={"ge": 1})
     """The force acts in every ``substep_stride``-th physics substep of its duration: 1 (the
     SPEC as written) pushes continuously, an impulse of force x duration (350 N for 0.3 s moves a
     12.5 kg A1 by 8.4 m/s); 5 acts once per 200 Hz control step, as PyBullet's
@@ -154,28 +157,28 @@ class PushConfig:
 class SimConfig:
     """The batched world: N A1s, each in its own Newton world, on SolverMuJoCo (MuJoCo-Warp)."""
 
-    num_envs: int = 16
+    num_envs: int = field(default=16, metadata={"gt": 0})
     device: str = "cpu"
-    physics_dt: float = 0.001
+    physics_dt: float = field(default=0.001, metadata={"gt": 0})
     """Physics and PD step [s] (1 kHz)."""
-    substeps: int = 5
+    substeps: int = field(default=5, metadata={"gt": 0})
     """Physics steps per control step (200 Hz control)."""
-    init_height: float = 0.30
+    init_height: float = field(default=0.30, metadata={"gt": 0})
     """Trunk height at reset [m]; the robot settles from there onto its feet."""
-    solver_iterations: int = 20
-    ls_iterations: int = 10
-    nconmax: int | None = None
+    solver_iterations: int = field(default=20, metadata={"gt": 0})
+    ls_iterations: int = field(default=10, metadata={"gt": 0})
+    nconmax: int | None = field(default=None, metadata={"gt": 0})
     """MuJoCo-Warp contacts per world; None lets Newton size it."""
-    njmax: int | None = None
+    njmax: int | None = field(default=None, metadata={"gt": 0})
     """MuJoCo-Warp constraint rows per world; None lets Newton size it."""
-    foot_friction: float = 0.8
-    contact_gap: float = 0.01
+    foot_friction: float = field(default=0.8, metadata={"ge": 0})
+    contact_gap: float = field(default=0.01, metadata={"ge": 0})
     """Contact detection gap of the robot's shapes [m]."""
     gravity: float = -9.81
     """Gravity along world z [m/s^2]."""
     use_graph: bool = True
     """Capture the control step as one graph (CUDA graph on GPU, Warp's CPU capture on CPU)."""
-    seed: int = 0
+    seed: int = field(default=0, metadata=SEED)
 
     @property
     def control_dt(self) -> float:

@@ -65,7 +65,7 @@ import numpy as np
 import torch
 
 from kresl_warp.cli.common import BadInput
-from kresl_warp.config import SimConfig, atomic_write_text, atomic_write_via, from_dict, to_dict
+from kresl_warp.config import SEED, SimConfig, atomic_write_text, atomic_write_via, from_dict, to_dict
 from kresl_warp.envs.config import ResidualEnvConfig
 
 PRESETS = ("paper", "fast")
@@ -89,6 +89,10 @@ BEST_POLICY = "best_policy.pt"
 COMMAND = "command.txt"
 METRICS = "metrics.csv"
 
+ACTIVATIONS = ("elu", "selu", "relu", "crelu", "lrelu", "tanh", "sigmoid", "softplus", "gelu", "swish", "mish",
+               "identity")
+"""Activation names rsl-rl-lib's ``resolve_nn_activation`` knows."""
+
 PAPER_ROLLOUT = 20000
 """Paper: environment steps per PPO rollout."""
 PAPER_MINIBATCH = 4000
@@ -99,37 +103,38 @@ PAPER_MINIBATCH = 4000
 class PPOConfig:
     """PPO as rsl-rl-lib runs it (see the module docstring for how each preset fills it)."""
 
-    num_steps_per_env: int = 24
+    num_steps_per_env: int = field(default=24, metadata={"gt": 0})
     """Steps each env contributes to one rollout; rollout = num_envs x this."""
-    num_learning_epochs: int = 5
-    num_mini_batches: int = 4
-    learning_rate: float = 1.0e-3
-    lr_decay: float = 0.0
+    num_learning_epochs: int = field(default=5, metadata={"gt": 0})
+    num_mini_batches: int = field(default=4, metadata={"gt": 0})
+    learning_rate: float = field(default=1.0e-3, metadata={"gt": 0})
+    lr_decay: float = field(default=0.0, metadata={"ge": 0})
     """Exponential LR decay per environment step: ``lr = learning_rate exp(-lr_decay steps)``
     (only with ``schedule = "fixed"``)."""
-    schedule: str = "adaptive"
+    schedule: str = field(default="adaptive", metadata={"choices": ("fixed", "adaptive")})
     """``"fixed"`` (our decay only) or ``"adaptive"`` (rsl-rl's KL-driven LR)."""
-    desired_kl: float = 0.01
-    entropy_coef: float = 5.0e-6
-    gamma: float = 0.998
+    desired_kl: float = field(default=0.01, metadata={"gt": 0})
+    entropy_coef: float = field(default=5.0e-6, metadata={"ge": 0})
+    gamma: float = field(default=0.998, metadata={"gt": 0, "le": 1})
     """Discount per 200 Hz control step: 0.998 is a 2.5 s horizon (1 / (1 - gamma) steps), in which
     a target bonus 5 s away still weighs 0.14; gamma 0.99 (0.5 s) weighs it 4e-5."""
-    lam: float = 0.95
-    clip_param: float = 0.2
-    value_loss_coef: float = 1.0
-    max_grad_norm: float = 1.0
-    actor_hidden: tuple[int, ...] = (128, 128, 128)
+    lam: float = field(default=0.95, metadata={"ge": 0, "le": 1})
+    """GAE lambda."""
+    clip_param: float = field(default=0.2, metadata={"gt": 0})
+    value_loss_coef: float = field(default=1.0, metadata={"ge": 0})
+    max_grad_norm: float = field(default=1.0, metadata={"gt": 0})
+    actor_hidden: tuple[int, ...] = field(default=(128, 128, 128), metadata={"gt": 0})
     """Actor MLP hidden layers (paper: shared 128x2 + actor head 128)."""
-    critic_hidden: tuple[int, ...] = (128, 128, 64)
+    critic_hidden: tuple[int, ...] = field(default=(128, 128, 64), metadata={"gt": 0})
     """Critic MLP hidden layers (paper: shared 128x2 + critic head 64)."""
-    activation: str = "elu"
-    init_std: float = 0.2
+    activation: str = field(default="elu", metadata={"choices": ACTIVATIONS})
+    init_std: float = field(default=0.2, metadata={"gt": 0})
     """Initial action standard deviation, in action units (1 = 5 cm of residual)."""
-    min_std: float = 0.05
+    min_std: float = field(default=0.05, metadata={"ge": 0})
     """Floor of the action standard deviation (rsl-rl's ``std_range``), in action units: with the
     SPEC's entropy weight alone the std fell 0.05 -> 0.026 and training success then decayed;
     0 leaves it unbounded."""
-    output_gain: float = 0.01
+    output_gain: float = field(default=0.01, metadata={"ge": 0})
     """Scale of the actor's last layer at initialisation (bias zeroed): 0.01 starts the residual
     near zero, so the first rollouts are the kernel's own walk (which reaches its targets on the
     training terrains) rather than a random ±2.5 cm perturbation of it; 1 keeps rsl-rl's init."""
@@ -140,23 +145,24 @@ class PPOConfig:
 class TrainConfig:
     """One training run."""
 
-    kind: str = RUN_KIND
-    preset: str = "fast"
-    total_steps: int = 20_000_000
+    kind: str = field(default=RUN_KIND, metadata={"choices": (RUN_KIND,)})
+    preset: str = field(default="fast", metadata={"choices": PRESETS})
+    total_steps: int = field(default=20_000_000, metadata={"gt": 0})
     """Environment steps to train for (all envs together)."""
-    seed: int = 0
-    save_interval: int = 50
+    seed: int = field(default=0, metadata=SEED)
+    """Seed of torch and numpy (``--seed`` also sets ``env.seed`` and ``env.sim.seed``)."""
+    save_interval: int = field(default=50, metadata={"gt": 0})
     """Iterations between checkpoints (``checkpoint.pt`` plus a snapshot under ``checkpoints/``);
     one is always written at the end and on Ctrl-C."""
-    max_minutes: float | None = None
+    max_minutes: float | None = field(default=None, metadata={"gt": 0})
     """Stop (checkpoint, export, curve as at the end) once training has run this long, wall
     clock over all sessions of the run; ``None``: only ``total_steps`` ends it."""
     random_episode_start: bool = True
     """Start the first episodes at random lengths so time-outs do not come all at once."""
-    best_window: int = 50
+    best_window: int = field(default=50, metadata={"ge": 0})
     """Iterations whose finished episodes make the success window that picks ``best_policy.pt``
     (the actor at the best window so far); 0: no best policy."""
-    best_min_episodes: int = 100
+    best_min_episodes: int = field(default=100, metadata={"ge": 0})
     """Fewest finished episodes in a window for it to count toward ``best_policy.pt``."""
     kernel: str = ""
     """The frozen kernel's file."""

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from kresl_warp.config import CommandConfig, LPFConfig, PDConfig, PushConfig, SimConfig
+from kresl_warp.config import GAITS, SEED, CommandConfig, LPFConfig, PDConfig, PushConfig, SimConfig
 
 
 @dataclass
@@ -41,11 +41,11 @@ class FallConfig:
     ``body_contact`` flag; a brief graze of a thigh on a bump edge is not a fall).
     """
 
-    min_height: float = 0.12
+    min_height: float = field(default=0.12, metadata={"ge": 0})
     """Trunk height [m] above the lowest foot centre below which the robot has fallen (stand: ~0.25)."""
-    max_tilt_deg: float = 50.0
+    max_tilt_deg: float = field(default=50.0, metadata={"gt": 0, "le": 180})
     """Angle between the trunk z axis and world z above which the robot has fallen [deg]."""
-    contact_steps: int = 10
+    contact_steps: int = field(default=10, metadata={"gt": 0})
     """Consecutive control steps of body contact that count as a fall (10 = 50 ms)."""
 
 
@@ -62,35 +62,35 @@ class ResidualEnvConfig:
     lpf: LPFConfig = field(default_factory=LPFConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
     fall: FallConfig = field(default_factory=FallConfig)
-    gait: str = "trot"
+    gait: str = field(default="trot", metadata={"choices": tuple(GAITS)})
     """Gait the kernel is driven with."""
-    t_stance: float = 0.2
+    t_stance: float = field(default=0.2, metadata={"gt": 0})
     """Stance duration [s]; 0.2 s is the trot the kernel's training data was collected with."""
-    episode_s: float = 60.0
+    episode_s: float = field(default=60.0, metadata={"gt": 0})
     """Episode length [s] (the paper's 60 s target-count window)."""
-    action_scale: float = 0.05
+    action_scale: float = field(default=0.05, metadata={"ge": 0})
     """Residual [m] per unit of policy action: an action of +-1 is a +-5 cm residual."""
-    action_clip: float = 0.05
+    action_clip: float = field(default=0.05, metadata={"ge": 0})
     """Each residual component is clipped to +-action_clip [m] before the low-pass filter."""
-    step_height: float = 0.10
+    step_height: float = field(default=0.10, metadata={"gt": 0})
     """Step-height command fed to the kernel [m] (used by kernel-ext only; SPEC default)."""
-    ride_height: float = 0.24
+    ride_height: float = field(default=0.24, metadata={"gt": 0})
     """Ride-height command fed to the kernel [m] (used by kernel-ext only; SPEC default)."""
-    target_distance: tuple[float, float] = (2.5, 4.0)
+    target_distance: tuple[float, float] = field(default=(2.5, 4.0), metadata={"gt": 0, "ordered": True})
     """Distance of a new target from the base [m], uniform."""
-    target_uturn_prob: float = 0.0
+    target_uturn_prob: float = field(default=0.0, metadata={"ge": 0, "le": 1})
     """Probability that a new target lies behind the trunk (a U-turn, as every course target after
     the first is) instead of in a uniform direction; 0: uniform, as the SPEC's "random targets"."""
-    target_uturn_spread: float = 0.5
+    target_uturn_spread: float = field(default=0.5, metadata={"ge": 0})
     """Half width of the U-turn targets' direction window about straight back [rad]."""
-    target_margin: float = 0.5
+    target_margin: float = field(default=0.5, metadata={"ge": 0})
     """On a tiled terrain, targets stay this far inside the episode's tile [m]."""
     terrain: str = "training_mix"
     """Terrain name (``kresl terrain list``): ``training_mix`` (75% bumps / 25% Perlin tiles,
     a random tile per episode) or any other registered terrain (a random spawn point per episode)."""
     terrain_overrides: dict[str, str] = field(default_factory=dict)
     """``--set``-style parameter overrides of the terrain."""
-    seed: int = 0
+    seed: int = field(default=0, metadata=SEED)
     """Seed of the spawn, heading and target draws (the world's pushes use ``sim.seed``)."""
 
     @property

@@ -37,9 +37,10 @@ import torch
 import torch.nn.functional as F
 
 from kresl_warp.cli.common import BadInput
-from kresl_warp.config import atomic_write_text, save_config, to_dict
+from kresl_warp.config import SEED, atomic_write_text, save_config, to_dict
 from kresl_warp.kernel.dataset import KernelDataset, split_by_segments, subsample_targets, torch_columns
 from kresl_warp.kernel.model import (
+    VARIANTS,
     KernelMLP,
     check_variant,
     count_parameters,
@@ -66,35 +67,35 @@ class Diverged(BadInput):
 class FitConfig:
     """One kernel fit, with the paper's hyper-parameters as defaults."""
 
-    variant: str = "base"
+    variant: str = field(default="base", metadata={"choices": VARIANTS})
     """'base' | 'ind' | 'ext'."""
-    epochs: int = 50
+    epochs: int = field(default=50, metadata={"gt": 0})
     """Passes over the training split (not fixed by the paper)."""
-    batch_size: int = 200
+    batch_size: int = field(default=200, metadata={"gt": 0})
     """Network rows per step (ind: one row per leg)."""
-    lr: float = 0.0024
+    lr: float = field(default=0.0024, metadata={"gt": 0})
     """Initial Adam learning rate."""
-    lr_final_ratio: float = 0.7
+    lr_final_ratio: float = field(default=0.7, metadata={"gt": 0, "le": 1})
     """The LR decays linearly per step to ``lr * lr_final_ratio`` at the last step."""
-    hidden: int = 256
+    hidden: int = field(default=256, metadata={"gt": 0})
     """Units per hidden layer."""
-    depth: int = 4
+    depth: int = field(default=4, metadata={"gt": 0})
     """Hidden layers."""
-    dropout: float = 5e-6
+    dropout: float = field(default=5e-6, metadata={"ge": 0, "lt": 1})
     """Dropout after every hidden ReLU."""
-    val_fraction: float = 0.2
+    val_fraction: float = field(default=0.2, metadata={"gt": 0, "lt": 1})
     """Share of segments (targets) held out for validation."""
-    split_seed: int = 0
+    split_seed: int = field(default=0, metadata=SEED)
     """Seeds the validation split and the target subsample, so seeds vary the training only."""
-    num_targets: int | None = None
+    num_targets: int | None = field(default=None, metadata={"gt": 0})
     """Keep only this many training segments (data-size study); None keeps all."""
-    seed: int = 0
+    seed: int = field(default=0, metadata=SEED)
     """Seeds weight init, dropout and batch order."""
     device: str = "cpu"
     """torch device: 'cpu' or 'cuda:N'."""
-    eval_batch: int = 65536
+    eval_batch: int = field(default=65536, metadata={"gt": 0})
     """Rows per forward pass when evaluating."""
-    cpu_threads: int = 1
+    cpu_threads: int = field(default=1, metadata={"gt": 0})
     """torch intra-op threads while fitting on the CPU: a 200-row batch gains nothing from more,
     and OpenMP spinning makes more threads many times slower on a busy machine."""
     data: str = ""
@@ -102,7 +103,7 @@ class FitConfig:
     init: str = ""
     """Start from this kernel checkpoint's weights and normalisation instead of a fresh network
     (same variant and width/depth): to train a finished fit on, e.g. at a lower ``lr``."""
-    keep_every: int = 0
+    keep_every: int = field(default=0, metadata={"ge": 0})
     """Also keep the weights of every K-th epoch as ``out/epochs/epoch_<k>.pt`` (0: only the best),
     for choosing among epochs by a closed-loop check after the fit."""
 

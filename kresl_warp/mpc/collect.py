@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from kresl_warp.config import SimConfig, atomic_write_text, atomic_write_via, to_dict
+from kresl_warp.config import GAITS, SEED, SimConfig, atomic_write_text, atomic_write_via, to_dict
 from kresl_warp.mpc import swing as sw
 from kresl_warp.mpc.expert import DEFAULT_RIDE_HEIGHT, DEFAULT_STEP_HEIGHT, MPCExpert
 
@@ -43,21 +43,24 @@ COLUMNS = ("v_cmd", "yaw_cmd", "q", "phase", "phase_norm", "step_height", "ride_
 class CollectConfig:
     """``kresl collect`` settings (SPEC defaults)."""
 
-    targets: int = 500
+    targets: int = field(default=500, metadata={"gt": 0})
     """Targets reached (kept segments) in total, over all envs."""
-    envs: int = 16
-    workers: int = 0
+    envs: int = field(default=16, metadata={"gt": 0})
+    """Parallel envs (``sim.num_envs`` follows it)."""
+    workers: int = field(default=0, metadata={"ge": 0})
     """QP worker processes (0: solve in the main process)."""
-    gait: str = "trot"
-    t_stance: float = 0.2
+    gait: str = field(default="trot", metadata={"choices": tuple(GAITS)})
+    t_stance: float = field(default=0.2, metadata={"gt": 0})
     """Stance duration of the collection gait [s] (paper: trot with 0.2 s)."""
-    variations: str = "none"
+    variations: str = field(default="none", metadata={"choices": ("none", "ext")})
     """"none" or "ext" (random step or ride height per target)."""
-    seed: int = 0
+    seed: int = field(default=0, metadata=SEED)
+    """Seed of the targets, the expert and the world (``sim.seed`` follows it)."""
     device: str = "cpu"
-    target_range: tuple[float, float] = (2.5, 4.0)
+    """Warp device (``sim.device`` follows it)."""
+    target_range: tuple[float, float] = field(default=(2.5, 4.0), metadata={"gt": 0, "ordered": True})
     """Distance of each new target [m] (SPEC: >= 2.5 m)."""
-    max_target_time: float = 60.0
+    max_target_time: float = field(default=60.0, metadata={"gt": 0})
     """Seconds allowed per target before the segment is abandoned."""
     sim: SimConfig = field(default_factory=lambda: SimConfig(init_height=0.28))
 
