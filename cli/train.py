@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 import shlex
 from pathlib import Path
 
 import typer
 
+from kresl_warp import overrides as ov
 from kresl_warp.cli.common import BadInput, check_device, fail
 
 
@@ -44,6 +46,30 @@ def _launch_torchrun(gpus: int) -> None:
     raise typer.Exit(code=subprocess.call(cmd, env=env))
 
 
+def _resolve(tr, config, sets, *, kernel, steps, envs, device, seed, preset, terrain, push_stride, minutes, init):
+    """The new run's TrainConfig: the preset (``--preset``, else the ``--config`` file's, else fast),
+    the file, the flags given, then ``--set``; terrain parameters checked against the terrain."""
+    name = preset or ov.peek(config, "train", "preset") if config is not None else preset
+    name = name if name in tr.PRESETS else "fast"
+    base = tr.preset_config(name, num_envs=envs, device=device or _auto_device(), seed=seed or 0,
+                            total_steps=steps or 20_000_000, terrain=terrain or "training_mix")
+    flags = {"kernel": kernel and str(Path(kernel).resolve()), "total_steps": steps, "env.sim.num_envs": envs,
+             "env.sim.device": device, "seed": seed, "env.seed": seed, "env.sim.seed": seed, "preset": preset,
+             "env.terrain": terrain, "env.push.substep_stride": push_stride,
+             "max_minutes": None if minutes is None else float(minutes), "init_policy": init and str(init)}
+    cfg = ov.resolve(base, root="train", config=config, flags={k: v for k, v in flags.items() if v is not None},
+                     sets=sets, wrap="train", ignore=("rsl_rl",), terrain_field="env.terrain_overrides")
+    from kresl_warp.terrains.registry import make_terrain
+
+    try:
+        make_terrain(cfg.env.terrain, cfg.env.terrain_overrides)
+    except BadInput as exc:
+        fields = [k for k in cfg.env.terrain_overrides if k in {f.name for f in dataclasses.fields(cfg)}]
+        hint = f" (a --set key without a dot is a terrain parameter; write train.{fields[0]}=...)" if fields else ""
+        raise BadInput(f"{exc}{hint}") from None
+    return cfg
+
+
 def train(
     kernel: Path = typer.Option(None, "--kernel", help="Frozen kernel checkpoint (kresl fit-kernel output only; "
                                 "TorchScript files are refused); on --resume defaults to the run's own"),
@@ -51,7 +77,8 @@ def train(
     envs: int = typer.Option(None, "--envs", help="Parallel envs (default: paper 16, fast 4096)"),
     device: str = typer.Option(None, "--device", help="Warp device: cpu or cuda:N (default: cuda:0 when present)"),
     seed: int = typer.Option(None, "--seed", help="Random seed (default 0)"),
-    out: Path = typer.Option(..., "--out", help="Run directory (new or empty; or an existing run with --resume)"),
+    out: Path = typer.Option(None, "--out", help="Run directory (new or empty; or an existing run with --resume); "
+                             "required unless --show-config"),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its checkpoint"),
     init: Path = typer.Option(None, "--init", help="Start the actor from this policy file or training checkpoint "
                               "(same preset architecture; critic and optimizer fresh), e.g. to train a shipped "
@@ -66,12 +93,16 @@ def train(
                                   "(checkpoint and export as at the end)"),
     gpus: int = typer.Option(1, "--gpus", help="Train on N GPUs of this machine: one process per GPU through "
                              "torchrun, --envs envs each, gradients averaged by rsl-rl-lib (NCCL)"),
+    config: Path = ov.config_option(),
+    sets: list[str] = ov.set_option(terrain=True),
+    show_config: bool = ov.show_option(),
 ) -> None:
     """Train the residual agent with PPO (rsl-rl-lib): TensorBoard logs, atomic checkpoints,
     Ctrl-C saves, --resume continues; ONNX + TorchScript policy and a learning curve at the end."""
     from kresl_warp import train as tr
 
     rank = _dist_rank()
+    kernel_flag = kernel
     try:
         if gpus < 1:
             raise BadInput(f"--gpus must be >= 1, got {gpus}")
@@ -90,20 +121,15 @@ def train(
             from kresl_warp.terrains.registry import make_terrain
 
             make_terrain(terrain)
-        dev = check_device(device if device is not None else _auto_device())
-        if rank is not None:  # one torchrun worker: its own GPU, seed and (for rank > 0) scratch folder
-            dev = check_device(f"cuda:{rank[1]}")
-            seed = (seed or 0) + rank[0]
-            if rank[0] > 0:
-                out = out / f".rank{rank[0]}"
-        if dev.startswith("cuda"):
-            import torch
-
-            if not torch.cuda.is_available():
-                raise BadInput(f"torch on this machine has no CUDA, so --device {dev} cannot run the policy")
+        if out is None and (resume or not show_config):
+            raise BadInput("--out is required (the run directory)")
+        dev = check_device(device) if device is not None else None
         if init is not None and resume:
             raise BadInput("--init starts a new run from a policy; --resume continues a run's own weights, not both")
-        tr.check_run_dir(out, resume)
+        if resume and (config is not None or sets):
+            raise BadInput("--resume continues with the run's own train.json; --config and --set start a new run")
+        if out is not None and (resume or not show_config):
+            tr.check_run_dir(out, resume)
         if resume:
             cfg = tr.load_train_config(out / tr.CONFIG)
             for flag, given, saved in (("--envs", envs, cfg.num_envs), ("--seed", seed, cfg.seed),
@@ -112,35 +138,55 @@ def train(
                     raise BadInput(f"--resume: {flag} {given} differs from the run's {saved}; start a new run instead")
             if total is not None:
                 cfg.total_steps = total
-            cfg.env.sim.device = dev
+            cfg.env.sim.device = dev or _auto_device()
             if kernel is None:
                 kernel = Path(cfg.kernel)
+            if minutes is not None:
+                cfg.max_minutes = float(minutes)
         else:
-            if kernel is None:
-                raise BadInput("--kernel is required (the frozen kernel file)")
-            cfg = tr.preset_config(preset or "fast", num_envs=envs, device=dev, seed=seed or 0,
-                                   total_steps=total or 20_000_000, terrain=terrain or "training_mix")
-            if init is not None:
-                cfg.init_policy = str(tr.check_init_policy(init, cfg).resolve())
+            cfg = _resolve(tr, config, sets, kernel=kernel, steps=total, envs=envs, device=dev, seed=seed,
+                           preset=preset, terrain=terrain, push_stride=push_stride, minutes=minutes, init=init)
+        if rank is not None:  # one torchrun worker: its own GPU, seed and (for rank > 0) scratch folder
+            cfg.env.sim.device = f"cuda:{rank[1]}"
+            cfg.seed, cfg.env.seed, cfg.env.sim.seed = (s + rank[0] for s in (cfg.seed, cfg.env.seed, cfg.env.sim.seed))
+            if rank[0] > 0:
+                out = out / f".rank{rank[0]}"
+        dev = cfg.env.sim.device = check_device(cfg.env.sim.device)
+        if show_config:
+            ov.show({"train": cfg})
+        if dev.startswith("cuda"):
+            import torch
+
+            if not torch.cuda.is_available():
+                raise BadInput(f"torch on this machine has no CUDA, so --device {dev} cannot run the policy")
+        if not cfg.kernel and kernel is None:
+            raise BadInput("--kernel is required (the frozen kernel file)")
+        kernel = Path(kernel if kernel is not None else cfg.kernel)
+        if cfg.init_policy and not resume:
+            cfg.init_policy = str(tr.check_init_policy(cfg.init_policy, cfg).resolve())
         import warp as wp
 
         from kresl_warp.envs.prior import load_prior
 
         prior = load_prior(kernel, str(wp.device_to_torch(dev)))
-        cfg.kernel = str(Path(kernel).resolve())
-        if minutes is not None:
-            cfg.max_minutes = float(minutes)
-        if push_stride is not None and not resume:
-            cfg.env.push.substep_stride = int(push_stride)
+        cfg.kernel = str(kernel.resolve())
     except BadInput as exc:
         fail(str(exc))
 
-    words = ["kresl", "train", "--kernel", cfg.kernel, "--steps", str(cfg.total_steps), "--envs", str(cfg.num_envs),
-             "--device", dev, "--seed", str(cfg.seed), "--out", str(out), "--preset", cfg.preset,
-             "--terrain", cfg.env.terrain] + (["--resume"] if resume else []) + (
-                 ["--minutes", str(minutes)] if minutes is not None else []) + (
-                 ["--init", cfg.init_policy] if cfg.init_policy and not resume else []) + (
-                 ["--push-stride", str(push_stride)] if push_stride is not None else [])
+    if config is None:
+        words = ["kresl", "train", "--kernel", cfg.kernel, "--steps", str(cfg.total_steps), "--envs",
+                 str(cfg.num_envs), "--device", dev, "--seed", str(cfg.seed), "--out", str(out), "--preset",
+                 cfg.preset, "--terrain", cfg.env.terrain] + (["--resume"] if resume else []) + (
+                     ["--minutes", str(minutes)] if minutes is not None else []) + (
+                     ["--init", cfg.init_policy] if cfg.init_policy and not resume else []) + (
+                     ["--push-stride", str(push_stride)] if push_stride is not None else [])
+    else:  # the file's settings, then only the flags given (a flag not given would override the file)
+        given = [("--kernel", kernel_flag and cfg.kernel), ("--steps", steps), ("--envs", envs), ("--device", device),
+                 ("--seed", seed), ("--preset", preset), ("--terrain", terrain), ("--minutes", minutes),
+                 ("--init", init and cfg.init_policy), ("--push-stride", push_stride)]
+        words = ["kresl", "train", "--config", str(Path(config).resolve()), "--out", str(out)] + [
+            w for flag, v in given if v is not None for w in (flag, str(v))]
+    words += [w for item in sets or [] for w in ("--set", item)]
     typer.echo(tr.config_summary(cfg), err=True)
     trainer = tr.Trainer(cfg, out, prior, resume=resume, command=shlex.join(words),
                          log=lambda line: typer.echo(line, err=True))
