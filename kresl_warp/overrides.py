@@ -482,17 +482,13 @@ def resolve(base, *, root: str, config: str | Path | None = None, flags: dict[st
     return cfg
 
 
-def explicit(**params) -> dict[str, Any]:
-    """Those of the current Click command's ``params`` (name=value) given on the command line
-    (not left at their default)."""
-    import click
-    from click.core import ParameterSource
-
-    ctx = click.get_current_context(silent=True)
+def explicit(ctx, **params) -> dict[str, Any]:
+    """Those of ``params`` (name=value) given on the command line of the running command, not left
+    at their default; ``ctx`` is the command's ``typer.Context`` (None: all of them)."""
     if ctx is None:
         return dict(params)
-    return {k: v for k, v in params.items()
-            if ctx.get_parameter_source(k) not in (None, ParameterSource.DEFAULT)}
+    return {k: v for k, v in params.items() if ctx.get_parameter_source(k) is not None
+            and ctx.get_parameter_source(k).name not in ("DEFAULT", "DEFAULT_MAP")}
 
 
 # ----------------------------------------------------------------------------------------------
