@@ -16,19 +16,20 @@ from pathlib import Path
 
 import typer
 
+from kresl_warp import overrides as ov
 from kresl_warp.cli.common import BadInput, check_device, fail
-from kresl_warp.config import atomic_write_text
+from kresl_warp.config import atomic_write_text, save_config
 from kresl_warp.evaluation.plan import TIME_PER_TARGET
 
 
-def _parse_sets(items: list[str] | None) -> dict[str, str]:
-    out = {}
-    for item in items or []:
-        if "=" not in item:
-            raise BadInput(f"--set expects key=value, got {item!r}")
-        k, v = item.split("=", 1)
-        out[k.strip()] = v.strip()
-    return out
+def _config(ctx, config, sets, **flags):
+    """The run's EvalConfig: defaults, --config, the flags given, then --set (a key without a dot
+    is a terrain parameter, ``eval.field=value`` a field)."""
+    from kresl_warp.evaluation.config import EvalConfig
+
+    given = {k: str(v) if isinstance(v, Path) else v for k, v in ov.explicit(ctx, **flags).items()}
+    return ov.resolve(EvalConfig(), root="eval", config=config, flags=given, sets=[s.strip() for s in sets or []],
+                      terrain_field="terrain_overrides")
 
 
 def _parse_list(text: str, allowed, what: str) -> list[str]:
@@ -102,7 +103,7 @@ def eval_cmd(
     seed: int = typer.Option(0, "--seed", help="Seed of start perturbations and pushes"),
     workers: int = typer.Option(None, "--workers", help="MPC QP worker processes (default: cores - 1, max 15)"),
     out: Path = typer.Option(Path("runs/eval"), "--out", help="Output folder"),
-    sets: list[str] = typer.Option(None, "--set", help="Terrain parameter override key=value (repeatable)"),
+    sets: list[str] = ov.set_option(terrain=True),
     video: Path = typer.Option(None, "--video", help="Render one episode per controller to this .mp4"),
     push_stride: int = typer.Option(1, "--push-stride", help="Sweep pushes act in every Nth physics substep: "
                                     "1 = continuously for 0.3 s (SPEC), 5 = once per control step (PyBullet)"),
@@ -116,6 +117,9 @@ def eval_cmd(
     together: bool = typer.Option(None, "--together/--separate", help="One world for all terrains (and one "
                                   "for kernel and kernel+agent together), or one per terrain and controller. "
                                   "Default: together on CUDA (launch-bound), separate on CPU or with --video"),
+    config: Path = ov.config_option(),
+    show_config: bool = ov.show_option(),
+    ctx: typer.Context = None,
 ) -> None:
     """Evaluate MPC, kernel and kernel + residual agent on the paper's terrains and under pushes."""
     import warp as wp
@@ -137,12 +141,21 @@ def eval_cmd(
             raise BadInput(f"--jobs must be >= 1, got {jobs}")
         if workers is not None and workers < 0:
             raise BadInput(f"--workers must be >= 0, got {workers}")
+        # the flags above checked as given; then defaults < --config < flags < --set
+        cfg = _config(ctx, config, sets, terrain=terrain, controller=controller, episodes=episodes, pushes=pushes,
+                      attempts=attempts, time_per_target=time_per_target, kernel=kernel, agent=agent,
+                      device=device, seed=seed, workers=workers, push_stride=push_stride, jobs=jobs,
+                      together=together)
+        (terrain, controller, episodes, pushes, attempts, time_per_target, device, seed, workers, push_stride, jobs,
+         together) = (cfg.terrain, cfg.controller, cfg.episodes, cfg.pushes, cfg.attempts, cfg.time_per_target,
+                      cfg.device, cfg.seed, cfg.workers, cfg.push_stride, cfg.jobs, cfg.together)
+        kernel, agent = (Path(cfg.kernel) if cfg.kernel else None), (Path(cfg.agent) if cfg.agent else None)
         shard = None if episode_range is None else parse_episode_range(episode_range, episodes)
         ctrls = _parse_list(controller, CONTROLLERS, "controller")
         if terrain is None:
             terrain = None if pushes else "all"
         names = [] if terrain is None else _parse_list(terrain, pr.EVAL_TERRAINS, "terrain")
-        overrides = _parse_sets(sets)
+        overrides = dict(cfg.terrain_overrides)
         from kresl_warp.terrains.registry import make_terrain
 
         terrains = {}
@@ -184,20 +197,27 @@ def eval_cmd(
                 raise BadInput(f"residual policy {agent} not found (train one with `kresl train`, or pass --agent)")
             policy = load_policy(agent, tdev)
         nworkers = _default_workers() if workers is None else workers
+        if jobs is None:
+            jobs = default_jobs(dev, video is not None)
+        # the config as it runs: lists, weights, workers, jobs and together resolved
+        cfg.terrain, cfg.controller, cfg.device = ",".join(names) or None, ",".join(ctrls), dev
+        cfg.kernel, cfg.agent = str(kernel), str(agent) if policy is not None else ""
+        cfg.workers, cfg.jobs, cfg.together = nworkers, jobs, together
+        if show_config:
+            ov.show(cfg)
     except BadInput as exc:
         fail(str(exc))
 
     from rich.console import Console
     console = Console(stderr=True)
     out.mkdir(parents=True, exist_ok=True)
+    save_config(cfg, out / "config.json")
     t0 = time.time()
     results, sweep = [], None
     units = eval_units(list(terrains), ctrls, pushes, together)
-    if jobs is None:
-        jobs = default_jobs(dev, video is not None)
     args = dict(push_stride=push_stride, episodes=episodes, attempts=attempts, time_per_target=time_per_target,
-                kernel=kernel, agent=agent if policy is not None else None, device=dev, seed=seed, sets=sets,
-                together=together)
+                kernel=kernel, agent=agent if policy is not None else None, device=dev, seed=seed,
+                sets=[f"{k}={v}" for k, v in overrides.items()], together=together)
     share = mpc_workers(units, nworkers, args)
     parts = shard_units(units, share, jobs, episodes) if episode_range is None else units
     if jobs > 1 and len(parts) > 1:
