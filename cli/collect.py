@@ -6,7 +6,8 @@ from pathlib import Path
 
 import typer
 
-from kresl_warp.cli.common import check_device, fail
+from kresl_warp import overrides as ov
+from kresl_warp.cli.common import BadInput, check_device, fail
 
 
 def collect(
@@ -20,6 +21,10 @@ def collect(
     out: Path = typer.Option(Path("data/trot"), help="Output folder (dataset.npz + dataset.json)"),
     device: str = typer.Option("cpu", help="Warp device: cpu or cuda:N"),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing dataset in --out"),
+    config: Path = ov.config_option(),
+    sets: list[str] = ov.set_option(),
+    show_config: bool = ov.show_option(),
+    ctx: typer.Context = None,
 ) -> None:
     """Collect the kernel's training data with the convex-MPC expert on flat ground."""
     from kresl_warp.config import GAITS
@@ -36,19 +41,31 @@ def collect(
         fail(f"--stance must be > 0, got {stance}")
     if variations not in ("none", "ext"):
         fail(f"--variations must be 'none' or 'ext', got {variations!r}")
+    from kresl_warp.mpc.collect import CollectConfig, collect as run_collect, write_dataset
+
+    # defaults, --config, the flags given, --set; sim.num_envs/device/seed follow envs/device/seed
+    flags = ov.explicit(ctx, targets=targets, envs=envs, workers=workers, gait=gait, stance=stance,
+                        variations=variations, seed=seed, device=device)
+    flags = {("t_stance" if k == "stance" else k): v for k, v in flags.items()}
+    try:
+        cfg = ov.resolve(CollectConfig(), root="collect", config=config, flags=flags, sets=sets,
+                         derived={"sim.num_envs": "collect.envs", "sim.device": "collect.device",
+                                  "sim.seed": "collect.seed"})
+    except BadInput as exc:
+        fail(str(exc))
+    cfg.device = check_device(cfg.device)
+    cfg.sim.num_envs, cfg.sim.device, cfg.sim.seed = cfg.envs, cfg.device, cfg.seed
+    if show_config:
+        ov.show(cfg)
+    targets = cfg.targets
     if out.exists() and not out.is_dir():
         fail(f"--out {out} is a file; give a folder")
     if (out / "dataset.npz").exists() and not force:
         fail(f"{out / 'dataset.npz'} exists; pass --force to overwrite it")
-    device = check_device(device)
 
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from kresl_warp.config import save_config
-    from kresl_warp.mpc.collect import CollectConfig, collect as run_collect, write_dataset
-
-    cfg = CollectConfig(targets=targets, envs=envs, workers=workers, gait=gait, t_stance=stance,
-                        variations=variations, seed=seed, device=device)
     import sys
     import time
 
