@@ -10,15 +10,18 @@ from pathlib import Path
 
 import typer
 
-from kresl_warp.cli.common import fail, run_guarded
+from kresl_warp import overrides as ov
+from kresl_warp.cli.common import BadInput, fail, run_guarded
 
 STUDIES = ("targets",)
 
 
 def fit_kernel(
     variant: str = typer.Option("base", help="Kernel variant: base | ind | ext"),
-    data: Path = typer.Option(..., help="Dataset folder written by `kresl collect` (dataset.npz + dataset.json)"),
-    out: Path = typer.Option(..., help="Output folder (refused if it exists, unless --force)"),
+    data: Path = typer.Option(None, help="Dataset folder written by `kresl collect` (dataset.npz + dataset.json); "
+                              "required unless --config gives it"),
+    out: Path = typer.Option(None, help="Output folder (refused if it exists, unless --force); required unless "
+                             "--show-config"),
     epochs: int = typer.Option(50, help="Training epochs per fit"),
     seed: int = typer.Option(0, help="First training seed (init, dropout, batch order)"),
     seeds: int = typer.Option(1, help="Fits with seeds seed..seed+N-1; reports mean ± std of the best val L1"),
@@ -29,6 +32,10 @@ def fit_kernel(
     lr: float = typer.Option(0.0024, help="Initial learning rate (decays linearly to 0.7x over the run)"),
     keep_every: int = typer.Option(0, help="Also keep every K-th epoch's weights in --out/epochs/ (0: best only)"),
     force: bool = typer.Option(False, "--force", help="Write into an existing --out"),
+    config: Path = ov.config_option(),
+    sets: list[str] = ov.set_option(),
+    show_config: bool = ov.show_option(),
+    ctx: typer.Context = None,
 ) -> None:
     """Fit the kernel (4x256 MLP, L1, batch 200, Adam 0.0024 decaying to 0.7x) on MPC data and
     keep the best-validation checkpoint; validation holds out whole targets (segments)."""
@@ -54,27 +61,46 @@ def fit_kernel(
         fail(f"unknown --study {study!r}; choose one of {', '.join(STUDIES)}")
     if tune and study:
         fail("--tune and --study cannot be combined")
+    cfg = run_guarded(_config, ctx, config, sets, variant=variant, data=data, epochs=epochs, seed=seed, device=device,
+                      init=init, lr=lr, keep_every=keep_every)
+    if show_config:
+        ov.show(cfg)
+    if not cfg.data:
+        fail("--data is required (the dataset folder written by `kresl collect`)")
+    if cfg.init and not Path(cfg.init).is_file():
+        fail(f"fit.init {cfg.init} is not a file")
+    if cfg.init and (tune or study):
+        fail("--init cannot be combined with --tune or --study")
+    if out is None:
+        fail("--out is required (the output folder)")
     if out.exists() and not out.is_dir():
         fail(f"--out {out} exists and is not a folder")
     if out.exists() and not force:
         fail(f"{out} exists; pass --force to overwrite it")
-    run_guarded(_run, variant, data, out, epochs, seed, seeds, tune, study, device, keep_every, init, lr)
+    run_guarded(_run, cfg, out, seeds, tune, study)
 
 
-def _run(variant, data, out, epochs, seed, seeds, tune, study, device, keep_every, init, lr) -> None:
+def _config(ctx, config, sets, **flags):
+    """The FitConfig: defaults, --config, the flags given, --set."""
+    from kresl_warp.kernel import fit as kfit
+
+    given = ov.explicit(ctx, **flags)
+    given = {k: "" if v is None else str(v) if isinstance(v, Path) else v for k, v in given.items()}
+    return ov.resolve(kfit.FitConfig(), root="fit", config=config, flags=given, sets=sets)
+
+
+def _run(cfg, out, seeds, tune, study) -> None:
     from rich.console import Console
 
     from kresl_warp.kernel import fit as kfit
     from kresl_warp.kernel.dataset import load_dataset
     from kresl_warp.kernel.model import resolve_device
 
-    resolve_device(device)
+    resolve_device(cfg.device)
     if tune:
         kfit.require_optuna()
-    ds = load_dataset(data)
-    cfg = kfit.FitConfig(variant=variant, epochs=epochs, seed=seed, device=device, data=str(data), keep_every=keep_every,
-                          init="" if init is None else str(init), lr=lr)
-    cfg.check()
+    ds = load_dataset(Path(cfg.data))
+    variant = cfg.variant
     console = Console(stderr=True)
     if study == "targets":
         kfit.targets_study_sizes(ds, cfg)  # refuse before writing anything
