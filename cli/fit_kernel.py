@@ -2,6 +2,8 @@
 
 Writes ``--out/kernel.pt`` (best-validation checkpoint), ``fit_config.json``, ``metrics.json``,
 ``loss_curve.png``, ``tb/``, ``summary.json`` and, with ``--keep-every K``, ``epochs/epoch_<k>.pt`` (see ``kresl_warp.kernel.fit``).
+``--config fit_config.json`` starts from a previous fit's settings; ``--set field=value`` changes any
+FitConfig field (``docs/configuration.md``).
 """
 
 from __future__ import annotations

@@ -28,8 +28,9 @@ Presets (``--preset``):
   an action-std floor of 0.05, half the targets drawn as U-turns behind the robot, and pushes up
   to the sweep's 900 N (``FAST_PUSH_FORCE``, ``FAST_UTURN_PROB``; docs/deviations.md).
 
-A run directory holds ``train.json`` (the whole configuration, readable with
-:func:`load_train_config`), ``command.txt`` (every command line that ran it), ``checkpoint.pt``
+A run directory holds ``train.json`` (the whole resolved configuration, readable with
+:func:`load_train_config`; ``kresl train --config train.json`` repeats the run, and ``--set
+section.field=value`` changes any field, see ``docs/configuration.md``), ``command.txt`` (every command line that ran it), ``checkpoint.pt``
 (latest, written atomically; snapshots under ``checkpoints/``), ``metrics.csv`` (one row per
 iteration), ``tb/`` (TensorBoard), ``best_policy.pt`` (the actor at the best 50-iteration
 training-success window so far: the fast preset's success can fall again as its action noise
