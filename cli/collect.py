@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from kresl_warp import checks
+from kresl_warp import overrides as ov
 from kresl_warp.cli.common import check_device, fail, interrupted
 
 
@@ -21,9 +22,14 @@ def collect(
     out: Path = typer.Option(Path("data/trot"), help="Output folder (dataset.npz + dataset.json)"),
     device: str = typer.Option("cpu", help="Warp device: cpu or cuda:N"),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing dataset in --out"),
+    config: Path = ov.config_option(),
+    sets: list[str] = ov.set_option(),
+    show_config: bool = ov.show_option(),
+    ctx: typer.Context = None,
 ) -> None:
     """Collect the kernel's training data with the convex-MPC expert on flat ground."""
     from kresl_warp.config import GAITS
+    from kresl_warp.mpc.collect import CollectConfig, collect as run_collect, write_dataset
 
     if targets <= 0:
         fail(f"--targets must be > 0, got {targets}")
@@ -33,25 +39,32 @@ def collect(
         fail(f"--workers must be >= 0, got {workers}")
     if gait not in GAITS:
         fail(f"unknown gait {gait!r}; choose one of {', '.join(GAITS)}")
-    checks.number("--stance", stance, ge=0.05, le=1.0)
+    checks.number("--stance", stance, **ov.bounds(CollectConfig, "t_stance"))
     checks.seed(seed)
     if variations not in ("none", "ext"):
         fail(f"--variations must be 'none' or 'ext', got {variations!r}")
+    # defaults, --config, the flags given, --set; sim.num_envs/device/seed follow envs/device/seed
+    flags = ov.explicit(ctx, targets=targets, envs=envs, workers=workers, gait=gait, stance=stance,
+                        variations=variations, seed=seed, device=device)
+    flags = {("t_stance" if k == "stance" else k): v for k, v in flags.items()}
+    cfg = ov.resolve(CollectConfig(), root="collect", config=config, flags=flags, sets=sets,
+                     derived={"sim.num_envs": "collect.envs", "sim.device": "collect.device",
+                              "sim.seed": "collect.seed"})
+    cfg.device = check_device(cfg.device)
+    cfg.sim.num_envs, cfg.sim.device, cfg.sim.seed = cfg.envs, cfg.device, cfg.seed
+    if show_config:
+        ov.show(cfg)
+    targets = cfg.targets
     checks.out_dir(out)
     if (out / "dataset.npz").exists() and not force:
         fail(f"{out / 'dataset.npz'} exists; pass --force to overwrite it")
-    device = check_device(device)
-    checks.memory(f"collect --envs {envs} --targets {targets}", checks.world_bytes(envs)
-                  + targets * checks.SAMPLES_PER_TARGET * checks.BYTES_PER_SAMPLE, device)
+    checks.memory(f"collect --envs {cfg.envs} --targets {targets}", checks.world_bytes(cfg.envs)
+                  + targets * checks.SAMPLES_PER_TARGET * checks.BYTES_PER_SAMPLE, cfg.device)
     checks.remove_stale_temps(out)
 
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from kresl_warp.config import save_config
-    from kresl_warp.mpc.collect import CollectConfig, collect as run_collect, write_dataset
-
-    cfg = CollectConfig(targets=targets, envs=envs, workers=workers, gait=gait, t_stance=stance,
-                        variations=variations, seed=seed, device=device)
     import sys
     import time
 

@@ -2,6 +2,8 @@
 
 Writes ``--out/kernel.pt`` (best-validation checkpoint), ``fit_config.json``, ``metrics.json``,
 ``loss_curve.png``, ``tb/``, ``summary.json`` and, with ``--keep-every K``, ``epochs/epoch_<k>.pt`` (see ``kresl_warp.kernel.fit``).
+``--config fit_config.json`` starts from a previous fit's settings; ``--set field=value`` changes any
+FitConfig field (``docs/configuration.md``).
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from pathlib import Path
 import typer
 
 from kresl_warp import checks
+from kresl_warp import overrides as ov
 from kresl_warp.cli.common import fail, interrupted, run_guarded
 
 STUDIES = ("targets",)
@@ -18,8 +21,10 @@ STUDIES = ("targets",)
 
 def fit_kernel(
     variant: str = typer.Option("base", help="Kernel variant: base | ind | ext"),
-    data: Path = typer.Option(..., help="Dataset folder written by `kresl collect` (dataset.npz + dataset.json)"),
-    out: Path = typer.Option(..., help="Output folder (refused if it exists, unless --force)"),
+    data: Path = typer.Option(None, help="Dataset folder written by `kresl collect` (dataset.npz + dataset.json); "
+                              "required unless --config gives it"),
+    out: Path = typer.Option(None, help="Output folder (refused if it exists, unless --force); required unless "
+                             "--show-config"),
     epochs: int = typer.Option(50, help="Training epochs per fit"),
     seed: int = typer.Option(0, help="First training seed (init, dropout, batch order)"),
     seeds: int = typer.Option(1, help="Fits with seeds seed..seed+N-1; reports mean ± std of the best val L1"),
@@ -30,6 +35,10 @@ def fit_kernel(
     lr: float = typer.Option(0.0024, help="Initial learning rate (decays linearly to 0.7x over the run)"),
     keep_every: int = typer.Option(0, help="Also keep every K-th epoch's weights in --out/epochs/ (0: best only)"),
     force: bool = typer.Option(False, "--force", help="Write into an existing --out"),
+    config: Path = ov.config_option(),
+    sets: list[str] = ov.set_option(),
+    show_config: bool = ov.show_option(),
+    ctx: typer.Context = None,
 ) -> None:
     """Fit the kernel (4x256 MLP, L1, batch 200, Adam 0.0024 decaying to 0.7x) on MPC data and
     keep the best-validation checkpoint; validation holds out whole targets (segments)."""
@@ -41,12 +50,10 @@ def fit_kernel(
         fail(f"--epochs must be > 0, got {epochs}")
     if seeds <= 0:
         fail(f"--seeds must be > 0, got {seeds}")
-    checks.number("--lr", lr, gt=0, le=1)
+    from kresl_warp.kernel.fit import FitConfig
+
+    checks.number("--lr", lr, **ov.bounds(FitConfig, "lr"))
     checks.seed(seed, count=seeds)
-    if init is not None and not init.is_file():
-        fail(f"--init {init} is not a file ({checks.describe_file(init)}); expected a kernel.pt of `kresl fit-kernel`")
-    if init is not None and (tune or study):
-        fail("--init cannot be combined with --tune or --study")
     if keep_every < 0:
         fail(f"--keep-every must be >= 0, got {keep_every}")
     if tune < 0:
@@ -55,12 +62,26 @@ def fit_kernel(
         fail(f"unknown --study {study!r}; choose one of {', '.join(STUDIES)}")
     if tune and study:
         fail("--tune and --study cannot be combined")
+    cfg = run_guarded(_config, ctx, config, sets, variant=variant, data=data, epochs=epochs, seed=seed, device=device,
+                      init=init, lr=lr, keep_every=keep_every)
+    checks.seed(cfg.seed, "fit.seed", count=seeds)  # a --config or --set seed, for all --seeds
+    if show_config:
+        ov.show(cfg)
+    if not cfg.data:
+        fail("--data is required (the dataset folder written by `kresl collect`)")
+    if cfg.init and not Path(cfg.init).is_file():
+        fail(f"--init {cfg.init} is not a file ({checks.describe_file(Path(cfg.init))}); expected a kernel.pt of "
+             "`kresl fit-kernel`")
+    if cfg.init and (tune or study):
+        fail("--init cannot be combined with --tune or --study")
+    if out is None:
+        fail("--out is required (the output folder)")
     checks.out_dir(out)
     if out.exists() and not force:
         fail(f"{out} exists; pass --force to overwrite it")
     fresh = not out.exists()
     try:
-        run_guarded(_run, variant, data, out, epochs, seed, seeds, tune, study, device, keep_every, init, lr)
+        run_guarded(_run, cfg, out, seeds, tune, study)
     except KeyboardInterrupt:
         kept = sorted(out.rglob("kernel.pt")) if out.is_dir() else []
         interrupted(f"{', '.join(map(str, kept))} hold(s) the best epoch so far (metrics.json: \"complete\": false)"
@@ -82,21 +103,28 @@ def _clear_earlier_run(out: Path) -> None:
         checks.remove_stale_temps(d)
 
 
-def _run(variant, data, out, epochs, seed, seeds, tune, study, device, keep_every, init, lr) -> None:
+def _config(ctx, config, sets, **flags):
+    """The FitConfig: defaults, --config, the flags given, --set."""
+    from kresl_warp.kernel import fit as kfit
+
+    given = ov.explicit(ctx, **flags)
+    given = {k: "" if v is None else str(v) if isinstance(v, Path) else v for k, v in given.items()}
+    return ov.resolve(kfit.FitConfig(), root="fit", config=config, flags=given, sets=sets)
+
+
+def _run(cfg, out, seeds, tune, study) -> None:
     from rich.console import Console
 
     from kresl_warp.kernel import fit as kfit
     from kresl_warp.kernel.dataset import load_dataset
     from kresl_warp.kernel.model import resolve_device
 
-    resolve_device(device)
+    resolve_device(cfg.device)
     if tune:
         kfit.require_optuna()
-    ds = load_dataset(data)
+    ds = load_dataset(Path(cfg.data))
     _clear_earlier_run(out)
-    cfg = kfit.FitConfig(variant=variant, epochs=epochs, seed=seed, device=device, data=str(data), keep_every=keep_every,
-                          init="" if init is None else str(init), lr=lr)
-    cfg.check()
+    variant = cfg.variant
     console = Console(stderr=True)
     if study == "targets":
         kfit.targets_study_sizes(ds, cfg)  # refuse before writing anything
