@@ -187,6 +187,16 @@ def _parse_scalar(hint, text: str) -> Any:
     raise ValueError(f"cannot parse {hint}")
 
 
+def _tuple(args: tuple, items, scalar) -> tuple:
+    """``items`` as a ``tuple[*args]`` (or ``tuple[X, ...]``) value, each through ``scalar(type,
+    item)``; ValueError where the count or an item does not fit."""
+    if len(args) == 2 and args[1] is Ellipsis:
+        return tuple(scalar(args[0], v) for v in items)
+    if len(items) != len(args):
+        raise ValueError(items)
+    return tuple(scalar(a, v) for a, v in zip(args, items))
+
+
 def parse_text(hint, text: str, path: str, meta=None, where: str = "") -> Any:
     """The value of a ``--set`` text for a field of type ``hint``, checked against ``meta``."""
     meta = meta or {}
@@ -200,12 +210,7 @@ def parse_text(hint, text: str, path: str, meta=None, where: str = "") -> Any:
             if s[:1] in "[(" and s[-1:] in "])":
                 s = s[1:-1]
             parts = [p for p in (p.strip() for p in s.split(",")) if p] if s.strip() else []
-            if len(args) == 2 and args[1] is Ellipsis:
-                value = tuple(_parse_scalar(args[0], p) for p in parts)
-            else:
-                if len(parts) != len(args):
-                    raise ValueError(text)
-                value = tuple(_parse_scalar(a, p) for a, p in zip(args, parts))
+            value = _tuple(args, parts, _parse_scalar)
         else:
             value = _parse_scalar(inner, text)
     except ValueError:
@@ -249,12 +254,7 @@ def check_json(hint, value, path: str, meta=None, where: str = "") -> Any:
         if origin is tuple:
             if not isinstance(value, (list, tuple)):
                 raise ValueError
-            if len(args) == 2 and args[1] is Ellipsis:
-                out = tuple(scalar(args[0], v) for v in value)
-            else:
-                if len(value) != len(args):
-                    raise ValueError
-                out = tuple(scalar(a, v) for a, v in zip(args, value))
+            out = _tuple(args, value, scalar)
         elif origin is dict:
             if not isinstance(value, dict) or not all(isinstance(v, (str, int, float)) and not isinstance(v, bool)
                                                       for v in value.values()):
