@@ -17,7 +17,7 @@ from typer.testing import CliRunner
 
 from kresl_warp import overrides as ov
 from kresl_warp.cli.app import app
-from kresl_warp.cli.common import BadInput
+from kresl_warp.errors import BadInput
 from kresl_warp.config import CommandConfig, PushConfig
 from kresl_warp.envs.config import ResidualEnvConfig
 from kresl_warp.kernel.fit import FitConfig
@@ -308,24 +308,6 @@ def test_collect_fit_eval_show_config_layers(tmp_path):
 # ----------------------------------------------------------------------------------------------
 # a run reproduced from the config it wrote
 # ----------------------------------------------------------------------------------------------
-
-
-@pytest.fixture(scope="module")
-def kernel_file(tmp_path_factory):
-    """A real ``kresl fit-kernel`` checkpoint whose output is the nominal stand feet."""
-    from kresl_warp.kernel.model import KernelMLP, save_kernel
-    from kresl_warp.kinematics import foot_positions
-
-    path = tmp_path_factory.mktemp("kernel") / "stand.pt"
-    model = KernelMLP("base", hidden=16, depth=1)
-    feet = foot_positions(np.tile([0.0, 0.9, -1.8], 4)).reshape(12)
-    with torch.no_grad():
-        model.net[-1].weight.zero_()
-        model.net[-1].bias.zero_()
-        model.out_mean.copy_(torch.as_tensor(feet, dtype=torch.float32))
-        model.out_std.fill_(1e-3)
-    save_kernel(model, path)
-    return path
 
 
 def _weights(run):

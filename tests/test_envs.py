@@ -134,24 +134,8 @@ def test_observation_layout_is_the_spec_order():
     assert s["q"] == slice(9, 21) and s["residual"] == slice(42, 54)
 
 
-def _stand_kernel_checkpoint(path):
-    """Write a real ``kresl fit-kernel`` checkpoint whose output is the nominal stand feet."""
-    from kresl_warp.kernel.model import KernelMLP, save_kernel
-    from kresl_warp.kinematics import foot_positions
-
-    model = KernelMLP("base", hidden=16, depth=1)
-    feet = foot_positions(np.tile(np.asarray(STAND_Q, np.float32), 4)).reshape(12)
-    with torch.no_grad():
-        model.net[-1].weight.zero_()
-        model.net[-1].bias.zero_()
-        model.out_mean.copy_(torch.as_tensor(feet, dtype=torch.float32))
-        model.out_std.fill_(1e-3)
-    save_kernel(model, path)
-    return torch.as_tensor(feet, dtype=torch.float32)
-
-
 @pytest.mark.filterwarnings("ignore:`torch.jit.script` is deprecated:DeprecationWarning")
-def test_nominal_prior_and_kernel_checkpoints(tmp_path, monkeypatch):
+def test_nominal_prior_and_kernel_checkpoints(tmp_path, monkeypatch, kernel_file, stand_feet):
     """NominalPrior steps in place; load_prior reads fit-kernel checkpoints and refuses the rest."""
     prior = NominalPrior()
     n = 5
@@ -162,9 +146,8 @@ def test_nominal_prior_and_kernel_checkpoints(tmp_path, monkeypatch):
     z = out.reshape(n, 4, 3)[0, :, 2]
     assert z[1] - z[0] == pytest.approx(0.1, abs=1e-6)  # mid-swing feet lifted by the step height
 
-    path = tmp_path / "kernel.pt"
-    feet = _stand_kernel_checkpoint(path)
-    loaded = load_prior(path, "cpu")
+    feet = stand_feet
+    loaded = load_prior(kernel_file, "cpu")
     assert not loaded.training and not any(p.requires_grad for p in loaded.parameters())
     with torch.no_grad():
         torch.testing.assert_close(loaded(*args), feet.expand(n, 12))

@@ -91,24 +91,6 @@ def test_rsl_rl_builds_the_paper_networks():
 # ----------------------------------------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def kernel_file(tmp_path_factory):
-    """A real ``kresl fit-kernel`` checkpoint whose output is the nominal stand feet."""
-    from kresl_warp.kernel.model import KernelMLP, save_kernel
-    from kresl_warp.kinematics import foot_positions
-
-    path = tmp_path_factory.mktemp("kernel") / "stand.pt"
-    model = KernelMLP("base", hidden=16, depth=1)
-    feet = foot_positions(np.tile([0.0, 0.9, -1.8], 4)).reshape(12)
-    with torch.no_grad():
-        model.net[-1].weight.zero_()
-        model.net[-1].bias.zero_()
-        model.out_mean.copy_(torch.as_tensor(feet, dtype=torch.float32))
-        model.out_std.fill_(1e-3)
-    save_kernel(model, path)
-    return path
-
-
 def _one_line_error(result, needle):
     assert result.exit_code == 2, result.output
     lines = [ln for ln in result.output.splitlines() if ln.strip()]
