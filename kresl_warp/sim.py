@@ -34,6 +34,31 @@ TRUNK_HALF = (0.1335, 0.097, 0.057)
 MAX_BASE_SPEED = 50.0
 """Linear base speed [m/s] above which an env counts as blown up."""
 
+CPU_NCONMAX = 32
+"""MuJoCo-Warp contact slots per env for CPU training (:func:`size_for_cpu`). Newton's estimate is
+128; the A1 walking on the training mix uses about 15 per env on average (contacts share one
+buffer over all envs, so a busy env can take more than 32)."""
+CPU_NJMAX = 128
+"""MuJoCo-Warp constraint rows per env for CPU training. Newton's estimate is 1024; the A1 on the
+training mix was seen using at most 36 (9 pyramidal contacts x 4 rows)."""
+
+
+def size_for_cpu(cfg: SimConfig) -> SimConfig:
+    """Size MuJoCo-Warp's contact and constraint buffers for Warp's CPU device (``CPU_NCONMAX``,
+    ``CPU_NJMAX``) where ``cfg`` leaves them to Newton; returns ``cfg``.
+
+    Many MuJoCo-Warp kernels are launched over every slot of these buffers (the heightfield CCD over
+    all contact slots, the constraint update over all rows of every env) and return early on the
+    unused ones: on a GPU that is free, on the CPU's one thread each slot costs time. Results are the
+    same while the buffers suffice; an env whose contacts or rows overflow is flagged by the
+    solver's ``overflow`` observable and reset as a blow-up (counted in ``metrics.csv``)."""
+    if cfg.nconmax is None:
+        cfg.nconmax = CPU_NCONMAX
+    if cfg.njmax is None:
+        cfg.njmax = CPU_NJMAX
+    return cfg
+
+
 # geom roles for contact classification
 _ROLE_NONE = -1
 _ROLE_BODY = 4  # trunk or thigh touching something: a fall indicator (calves brush the ground
