@@ -19,30 +19,20 @@ def _auto_device() -> str:
     return "cuda:0" if wp.is_cuda_available() and torch.cuda.is_available() else "cpu"
 
 
-def _dist_rank() -> tuple[int, int] | None:
-    """(global rank, local rank) inside a torchrun worker with several processes, else None."""
-    import os
-
-    if int(os.environ.get("WORLD_SIZE", "1")) > 1 and "LOCAL_RANK" in os.environ:
-        return int(os.environ.get("RANK", "0")), int(os.environ["LOCAL_RANK"])
-    return None
-
-
 def _launch_torchrun(gpus: int) -> None:
     """Re-run this ``kresl train`` command under torchrun, one process per GPU, and exit with its code."""
-    import os
-    import subprocess
-    import sys
-
     import torch
+
+    from kresl_warp.distributed import launch
 
     have = torch.cuda.device_count() if torch.cuda.is_available() else 0
     if have < gpus:
         raise BadInput(f"--gpus {gpus} needs {gpus} CUDA devices; this machine has {have}")
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={gpus}",
-           "-m", "kresl_warp.cli.app", *sys.argv[1:]]
-    env = dict(os.environ, NCCL_NVLS_ENABLE=os.environ.get("NCCL_NVLS_ENABLE", "0"))
-    raise typer.Exit(code=subprocess.call(cmd, env=env))
+    raise typer.Exit(code=launch(gpus, cpu=False))
+
+
+BUFFERS = ("cpu", "newton")
+"""``--buffers``: MuJoCo-Warp's contact and constraint buffers sized for the CPU, or Newton's estimate."""
 
 
 def train(
@@ -67,15 +57,37 @@ def train(
                                   "(checkpoint and export as at the end)"),
     gpus: int = typer.Option(1, "--gpus", help="Train on N GPUs of this machine: one process per GPU through "
                              "torchrun, --envs envs each, gradients averaged by rsl-rl-lib (NCCL)"),
+    procs: int = typer.Option(1, "--procs", help="Train on the CPU in N processes (torchrun ranks, gloo): --envs "
+                              "split between them, gradients averaged; Warp's CPU device uses one core per "
+                              "process, so N = the free cores"),
+    buffers: str = typer.Option(None, "--buffers", help="MuJoCo-Warp contact/constraint buffers: cpu (32 contacts "
+                                "and 128 constraint rows per env; default on the CPU, where every slot costs "
+                                "time) or newton (Newton's estimate, 128 and 1024; default on GPUs)"),
 ) -> None:
     """Train the residual agent with PPO (rsl-rl-lib): TensorBoard logs, atomic checkpoints,
     Ctrl-C saves, --resume continues; ONNX + TorchScript policy and a learning curve at the end."""
     from kresl_warp import train as tr
 
-    rank = _dist_rank()
+    from kresl_warp.distributed import current_rank, launch
+
+    rank = current_rank()
     try:
         if gpus < 1:
             raise BadInput(f"--gpus must be >= 1, got {gpus}")
+        if procs < 1:
+            raise BadInput(f"--procs must be >= 1, got {procs}")
+        if gpus > 1 and procs > 1:
+            raise BadInput("--gpus runs one process per GPU, --procs several on the CPU; pass one of them")
+        if buffers is not None and buffers not in BUFFERS:
+            raise BadInput(f"--buffers must be one of {', '.join(BUFFERS)}, got {buffers!r}")
+        if procs > 1:
+            if device is not None and device != "cpu":
+                raise BadInput(f"--procs trains on the CPU; for GPUs use --gpus (got --device {device})")
+            device = "cpu"
+            if envs is not None and envs % procs != 0:
+                raise BadInput(f"--envs {envs} does not split into --procs {procs} equal parts")
+            if resume:
+                raise BadInput("--procs with --resume is not supported yet; resume with the run's own --procs 1")
         if gpus > 1 and rank is None:
             _launch_torchrun(gpus)  # re-runs this command once per GPU; does not return
         if push_stride is not None and push_stride < 1:
@@ -95,11 +107,13 @@ def train(
 
             make_terrain(terrain)
         dev = check_device(device if device is not None else _auto_device())
+        ranks = max(gpus, procs)
         if rank is not None:  # one torchrun worker: its own GPU, seed and (for rank > 0) scratch folder
-            dev = check_device(f"cuda:{rank[1]}")
-            seed = (seed or 0) + rank[0]
-            if rank[0] > 0:
-                out = out / f".rank{rank[0]}"
+            if gpus > 1:
+                dev = check_device(f"cuda:{rank.local_rank}")
+            seed = (seed or 0) + rank.rank
+            if rank.rank > 0:
+                out = out / f".rank{rank.rank}"
         if dev.startswith("cuda"):
             import torch
 
@@ -107,7 +121,8 @@ def train(
                 raise BadInput(f"torch on this machine has no CUDA, so --device {dev} cannot run the policy")
         if init is not None and resume:
             raise BadInput("--init starts a new run from a policy; --resume continues a run's own weights, not both")
-        tr.check_run_dir(out, resume)
+        if rank is None or gpus > 1:  # CPU ranks: the launching process checked --out
+            tr.check_run_dir(out, resume)
         if resume:
             cfg = tr.load_train_config(out / tr.CONFIG)
             for flag, given, saved in (("--envs", envs, cfg.num_envs), ("--seed", seed, cfg.seed),
@@ -122,10 +137,18 @@ def train(
         else:
             if kernel is None:
                 raise BadInput("--kernel is required (the frozen kernel file)")
-            cfg = tr.preset_config(preset or "fast", num_envs=envs, device=dev, seed=seed or 0,
-                                   total_steps=total or 20_000_000, terrain=terrain or "training_mix")
+            cfg = tr.preset_config(preset or "fast", num_envs=envs // procs if envs is not None else None, device=dev,
+                                   seed=seed or 0, total_steps=total or 20_000_000,
+                                   terrain=terrain or "training_mix")
+            cfg.ranks = ranks
+            if (buffers or ("cpu" if dev == "cpu" else "newton")) == "cpu":
+                from kresl_warp.sim import size_for_cpu
+
+                size_for_cpu(cfg.env.sim)
             if init is not None:
                 cfg.init_policy = str(tr.check_init_policy(init, cfg).resolve())
+        if procs > 1 and rank is None:  # everything checked: re-run this command in each process
+            raise typer.Exit(code=launch(procs, cpu=True))
         checks.memory(f"train --envs {cfg.num_envs}", checks.world_bytes(cfg.num_envs)
                       + cfg.rollout_steps * checks.ROLLOUT_BYTES_PER_STEP, dev)
         import warp as wp
@@ -141,18 +164,25 @@ def train(
     except BadInput as exc:
         fail(str(exc))
 
-    words = ["kresl", "train", "--kernel", cfg.kernel, "--steps", str(cfg.total_steps), "--envs", str(cfg.num_envs),
+    words = ["kresl", "train", "--kernel", cfg.kernel, "--steps", str(cfg.total_steps), "--envs", str(cfg.num_envs * procs),
              "--device", dev, "--seed", str(cfg.seed), "--out", str(out), "--preset", cfg.preset,
              "--terrain", cfg.env.terrain] + (["--resume"] if resume else []) + (
                  ["--minutes", str(minutes)] if minutes is not None else []) + (
                  ["--init", cfg.init_policy] if cfg.init_policy and not resume else []) + (
-                 ["--push-stride", str(push_stride)] if push_stride is not None else [])
-    typer.echo(tr.config_summary(cfg), err=True)
-    trainer = tr.Trainer(cfg, out, prior, resume=resume, command=shlex.join(words),
-                         log=lambda line: typer.echo(line, err=True))
+                 ["--push-stride", str(push_stride)] if push_stride is not None else []) + (
+                 ["--gpus", str(gpus)] if gpus > 1 else []) + (["--procs", str(procs)] if procs > 1 else []) + (
+                 ["--buffers", buffers] if buffers is not None else [])
+    quiet = rank is not None and rank.rank > 0  # rank 0 speaks for all ranks
+
+    def echo(line: str) -> None:
+        if not quiet:
+            typer.echo(line, err=True)
+
+    echo(tr.config_summary(cfg))
+    trainer = tr.Trainer(cfg, out, prior, resume=resume, command=shlex.join(words), log=echo)
     result = trainer.run()
     if result.interrupted:
-        typer.echo(f"interrupted: checkpoint saved at iteration {result.iteration} in {out}", err=True)
+        echo(f"interrupted: checkpoint saved at iteration {result.iteration} in {out}")
         raise typer.Exit(code=130)
-    typer.echo(f"done: {result.iteration} iterations, {result.env_steps:,} env steps; policy.onnx, policy.pt and "
-               f"learning_curve.png in {out}; evaluate it with `kresl eval --agent {out}`", err=True)
+    echo(f"done: {result.iteration} iterations, {result.env_steps:,} env steps; policy.onnx, policy.pt and "
+         f"learning_curve.png in {out}; evaluate it with `kresl eval --agent {out}`")

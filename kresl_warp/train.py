@@ -165,6 +165,9 @@ class TrainConfig:
     actor has this run's architecture), e.g. to train a shipped agent on under a changed command
     generator or terrain; the critic and the optimizer start fresh. Empty: a new actor (rsl-rl's
     init, last layer scaled by ``ppo.output_gain``)."""
+    ranks: int = 1
+    """Processes training together (``--gpus N`` or ``--procs N``, see :mod:`kresl_warp.distributed`),
+    each with ``env.sim.num_envs`` envs; ``total_steps`` counts the env steps of all of them."""
     ppo: PPOConfig = field(default_factory=PPOConfig)
     env: ResidualEnvConfig = field(default_factory=ResidualEnvConfig)
 
@@ -178,8 +181,8 @@ class TrainConfig:
 
     @property
     def num_iterations(self) -> int:
-        """PPO iterations needed to reach ``total_steps``."""
-        return max(1, math.ceil(self.total_steps / self.rollout_steps))
+        """PPO iterations needed to reach ``total_steps`` (all ranks' rollouts together)."""
+        return max(1, math.ceil(self.total_steps / (self.rollout_steps * max(self.ranks, 1))))
 
 
 def preset_config(
@@ -696,19 +699,17 @@ class Trainer:
 
     # -------------------------------------------------------------- setup
     def _build(self) -> None:
-        from rsl_rl.runners import OnPolicyRunner
-
+        from kresl_warp.distributed import make_runner
         from kresl_warp.envs.residual import ResidualEnv
 
         torch.manual_seed(self.cfg.seed)
         np.random.seed(self.cfg.seed)
         self.env = ResidualEnv(self.cfg.env, self.prior)
         with redirect_stdout(io.StringIO()):  # rsl-rl prints the models
-            self.runner = OnPolicyRunner(self.env, copy.deepcopy(rsl_rl_config(self.cfg)), log_dir=None,
-                                         device=self.env.device)
+            self.runner = make_runner(self.env, copy.deepcopy(rsl_rl_config(self.cfg)), self.env.device)
         self.alg = self.runner.alg
         self.distributed = bool(getattr(self.runner, "is_distributed", False))
-        """Several torchrun processes: rsl-rl-lib averages the gradients over them (NCCL)."""
+        """Several torchrun processes: rsl-rl-lib averages the gradients over them (NCCL; gloo on the CPU)."""
         if self.resume:  # the checkpoint's weights come next
             return
         if self.cfg.init_policy:
@@ -831,7 +832,7 @@ class Trainer:
         t2 = time.perf_counter()
         if not all(math.isfinite(v) for v in losses.values()):
             raise RuntimeError(f"PPO losses are not finite: {losses}")
-        n = self.cfg.rollout_steps
+        n = self.cfg.rollout_steps * max(self.cfg.ranks, 1)  # all ranks' steps
         self.iteration += 1
         self.env_steps += n
         self.wall_s += t2 - t0
@@ -897,6 +898,8 @@ class Trainer:
                  f"{row['env_steps_per_s']:,.0f} env-steps/s  reward/step {row['reward_per_step']:.4f}  {ep}")
 
     def _finish(self) -> None:
+        if self.distributed and getattr(self.runner, "gpu_global_rank", 0) > 0:
+            return  # the same weights as rank 0's, which exports them
         export_policy(self.alg.get_policy(), self.out)
         if (self.out / METRICS).is_file() and _read_metrics(self.out / METRICS):
             plot_learning_curve(self.out / METRICS, self.out / "learning_curve.png")
@@ -907,4 +910,5 @@ def config_summary(cfg: TrainConfig) -> str:
     p = cfg.ppo
     return (f"preset {cfg.preset}: {cfg.num_envs} envs x {p.num_steps_per_env} steps = {cfg.rollout_steps} per "
             f"rollout, {p.num_mini_batches} minibatches x {p.num_learning_epochs} epochs, "
-            f"{cfg.num_iterations} iterations for {cfg.total_steps:,} steps on {cfg.env.sim.device}")
+            f"{cfg.num_iterations} iterations for {cfg.total_steps:,} steps on {cfg.env.sim.device}"
+            + (f", each of {cfg.ranks} ranks" if cfg.ranks > 1 else ""))

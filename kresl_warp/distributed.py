@@ -1,0 +1,104 @@
+"""Training on several processes of one machine: torchrun ranks on GPUs (NCCL) or on the CPU (gloo).
+
+``kresl train --gpus N`` runs one process per GPU; ``kresl train --device cpu --procs N`` runs N
+processes on the CPU, ``--envs`` split between them. Both re-run the same ``kresl train`` command
+under ``torch.distributed.run`` (:func:`launch`); every rank builds its own env and PPO, and
+rsl-rl-lib averages the gradients (and the adaptive-LR KL and the observation normaliser's
+statistics) over the ranks, so all ranks hold the same weights after every update. Rank 0 owns
+the run directory; rank ``r > 0`` writes into ``out/.rank{r}``.
+
+rsl-rl-lib's ``OnPolicyRunner`` only knows NCCL on ``cuda:LOCAL_RANK``; :func:`make_runner` gives a
+runner whose process group on the CPU is gloo (Warp's CPU device runs kernels on one thread, so
+ranks are how a CPU training run uses more than one core).
+
+Success criteria (tests/test_distributed.py): two CPU ranks (gloo) train a couple of iterations
+through ``kresl train --procs 2`` and end with identical actor and critic weights that differ
+from the initial ones.
+
+Runs: ``kresl train --device cpu --procs 2 --envs 256 --kernel kernel.pt --out runs/cpu``
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Rank:
+    """This process's place in a torchrun job."""
+
+    rank: int
+    """Global rank (0 owns the run directory)."""
+    local_rank: int
+    world_size: int
+
+
+def current_rank() -> Rank | None:
+    """This process's rank inside a torchrun job of several processes, else None."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and "LOCAL_RANK" in os.environ:
+        return Rank(int(os.environ.get("RANK", "0")), int(os.environ["LOCAL_RANK"]), world)
+    return None
+
+
+def launch(nproc: int, cpu: bool, argv: list[str] | None = None) -> int:
+    """Re-run ``kresl train`` (``argv``, default this process's arguments) under torchrun with
+    ``nproc`` processes on this machine; returns torchrun's exit code.
+
+    On the CPU every rank runs torch on one thread (``OMP_NUM_THREADS=1``): the networks are small
+    and the ranks themselves fill the cores."""
+    argv = sys.argv[1:] if argv is None else argv
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={nproc}",
+           "-m", "kresl_warp.cli.app", *argv]
+    env = dict(os.environ)
+    if cpu:
+        env["OMP_NUM_THREADS"] = "1"
+    else:
+        env["NCCL_NVLS_ENABLE"] = env.get("NCCL_NVLS_ENABLE", "0")
+    return subprocess.call(cmd, env=env)
+
+
+def make_runner(env, train_cfg: dict, device: str):
+    """rsl-rl-lib's ``OnPolicyRunner`` for ``env`` on ``device`` (no log directory); inside a CPU
+    torchrun job its process group is gloo instead of rsl-rl's NCCL on ``cuda:LOCAL_RANK``."""
+    from rsl_rl.runners import OnPolicyRunner
+
+    if not str(device).startswith("cpu") or current_rank() is None:
+        return OnPolicyRunner(env, train_cfg, log_dir=None, device=device)
+    return _CpuRunner(env, train_cfg, log_dir=None, device=device)
+
+
+def _cpu_runner_class():
+    import torch
+    from rsl_rl.runners import OnPolicyRunner
+
+    class CpuRunner(OnPolicyRunner):
+        """``OnPolicyRunner`` whose distributed setup is gloo on the CPU."""
+
+        def _configure_multi_gpu(self) -> None:
+            r = current_rank()
+            self.gpu_world_size = r.world_size
+            self.is_distributed = True
+            self.gpu_local_rank = r.local_rank
+            self.gpu_global_rank = r.rank
+            # rsl-rl's name for it; the PPO reads ranks and world size from here
+            self.cfg["multi_gpu"] = {"global_rank": r.rank, "local_rank": r.local_rank, "world_size": r.world_size}
+            if not torch.distributed.is_initialized():
+                torch.distributed.init_process_group(backend="gloo", rank=r.rank, world_size=r.world_size)
+
+    return CpuRunner
+
+
+def _CpuRunner(*args, **kwargs):  # noqa: N802 - built lazily so importing this module needs no rsl-rl
+    return _cpu_runner_class()(*args, **kwargs)
+
+
+def shutdown() -> None:
+    """Leave the process group, if this process joined one (end of a distributed run)."""
+    import torch
+
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        torch.distributed.destroy_process_group()
