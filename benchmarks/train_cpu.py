@@ -13,7 +13,8 @@ Per run it reads rank 0's ``metrics.csv`` and drops the first iteration (warm-up
 Configurations (``--configs``, comma separated):
 
 * ``old``: Newton's MuJoCo-Warp buffers, one process (``--buffers newton``): the path before #26;
-  with ``--old-root DIR`` it runs the ``kresl`` of another checkout instead (no new flags);
+* ``main``: plain ``kresl train`` of another checkout (``--old-root DIR``, e.g. the main branch),
+  to check that ``old`` is the code before #26;
 * ``buffers``: buffers sized for the CPU (``--buffers cpu``, the new CPU default), one process;
 * ``procs2``: sized buffers and two gloo ranks (``--procs 2``, ``--envs`` split between them).
 
@@ -48,6 +49,7 @@ CONFIGS = {
     "old": ["--buffers", "newton"],
     "buffers": ["--buffers", "cpu"],
     "procs2": ["--buffers", "cpu", "--procs", "2"],
+    "main": [],
 }
 
 
@@ -58,7 +60,9 @@ def _load() -> str:
 def run_one(name: str, args, out: Path) -> dict:
     root = ROOT
     flags = list(CONFIGS[name])
-    if name == "old" and args.old_root:
+    if name == "main":
+        if not args.old_root:
+            raise SystemExit("the 'main' configuration needs --old-root (a checkout of the code before #26)")
         root, flags = Path(args.old_root).resolve(), []
     steps = args.envs * ROLLOUT * args.iterations
     cmd = [sys.executable, "-m", "kresl_warp.cli.app", "train", "--device", "cpu", "--envs", str(args.envs),
@@ -88,7 +92,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=2, help="times every configuration runs, interleaved")
     ap.add_argument("--configs", default="old,buffers,procs2")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--old-root", default=None, help="run 'old' from this checkout's kresl (e.g. the main branch)")
+    ap.add_argument("--old-root", default=None, help="the checkout that configuration 'main' runs")
     ap.add_argument("--curves", action="store_true", help="print the last round's per-iteration learning numbers")
     ap.add_argument("--keep", default=None, help="keep the run folders under this directory")
     args = ap.parse_args()

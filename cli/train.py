@@ -86,8 +86,6 @@ def train(
             device = "cpu"
             if envs is not None and envs % procs != 0:
                 raise BadInput(f"--envs {envs} does not split into --procs {procs} equal parts")
-            if resume:
-                raise BadInput("--procs with --resume is not supported yet; resume with the run's own --procs 1")
         if gpus > 1 and rank is None:
             _launch_torchrun(gpus)  # re-runs this command once per GPU; does not return
         if push_stride is not None and push_stride < 1:
@@ -111,7 +109,8 @@ def train(
         if rank is not None:  # one torchrun worker: its own GPU, seed and (for rank > 0) scratch folder
             if gpus > 1:
                 dev = check_device(f"cuda:{rank.local_rank}")
-            seed = (seed or 0) + rank.rank
+            if seed is not None or not resume:  # on --resume each rank's train.json has its seed
+                seed = (seed or 0) + rank.rank
             if rank.rank > 0:
                 out = out / f".rank{rank.rank}"
         if dev.startswith("cuda"):
@@ -121,11 +120,16 @@ def train(
                 raise BadInput(f"torch on this machine has no CUDA, so --device {dev} cannot run the policy")
         if init is not None and resume:
             raise BadInput("--init starts a new run from a policy; --resume continues a run's own weights, not both")
-        if rank is None or gpus > 1:  # CPU ranks: the launching process checked --out
+        if rank is None or gpus > 1 or resume:  # fresh CPU ranks: the launching process checked --out
             tr.check_run_dir(out, resume)
         if resume:
             cfg = tr.load_train_config(out / tr.CONFIG)
-            for flag, given, saved in (("--envs", envs, cfg.num_envs), ("--seed", seed, cfg.seed),
+            if (procs > 1 or (cfg.ranks > 1 and cfg.env.sim.device == "cpu")) and cfg.ranks != procs:
+                raise BadInput(f"--resume: the run trained with --procs {cfg.ranks}; pass --procs {cfg.ranks}")
+            if procs > 1 and rank is None:
+                for r in range(1, procs):
+                    tr.check_run_dir(out / f".rank{r}", True)
+            for flag, given, saved in (("--envs", envs, cfg.num_envs * procs), ("--seed", seed, cfg.seed),
                                        ("--preset", preset, cfg.preset), ("--terrain", terrain, cfg.env.terrain)):
                 if given is not None and given != saved:
                     raise BadInput(f"--resume: {flag} {given} differs from the run's {saved}; start a new run instead")
@@ -180,7 +184,13 @@ def train(
 
     echo(tr.config_summary(cfg))
     trainer = tr.Trainer(cfg, out, prior, resume=resume, command=shlex.join(words), log=echo)
-    result = trainer.run()
+    try:
+        result = trainer.run()
+    finally:
+        if rank is not None:
+            from kresl_warp.distributed import shutdown
+
+            shutdown()
     if result.interrupted:
         echo(f"interrupted: checkpoint saved at iteration {result.iteration} in {out}")
         raise typer.Exit(code=130)

@@ -21,8 +21,10 @@ Runs: ``kresl train --device cpu --procs 2 --envs 256 --kernel kernel.pt --out r
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
+import threading
 from dataclasses import dataclass
 
 
@@ -58,7 +60,15 @@ def launch(nproc: int, cpu: bool, argv: list[str] | None = None) -> int:
         env["OMP_NUM_THREADS"] = "1"
     else:
         env["NCCL_NVLS_ENABLE"] = env.get("NCCL_NVLS_ENABLE", "0")
-    return subprocess.call(cmd, env=env)
+    # Ctrl-C reaches torchrun, which passes it to the ranks (they stop together after the iteration
+    # and save); this process only waits for them, as a shell would
+    main = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    try:
+        return subprocess.call(cmd, env=env)
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, old)
 
 
 def make_runner(env, train_cfg: dict, device: str):
@@ -94,6 +104,19 @@ def _cpu_runner_class():
 
 def _CpuRunner(*args, **kwargs):  # noqa: N802 - built lazily so importing this module needs no rsl-rl
     return _cpu_runner_class()(*args, **kwargs)
+
+
+def all_agree(flag: bool) -> bool:
+    """True when ``flag`` is true on every rank (one all-reduce; ``flag`` itself outside a job)."""
+    import torch
+
+    if not (torch.distributed.is_available() and torch.distributed.is_initialized()):
+        return bool(flag)
+    t = torch.tensor([1 if flag else 0], dtype=torch.int32)
+    if torch.distributed.get_backend() == "nccl":
+        t = t.cuda()
+    torch.distributed.all_reduce(t, op=torch.distributed.ReduceOp.MIN)
+    return bool(t.item())
 
 
 def shutdown() -> None:

@@ -765,7 +765,7 @@ class Trainer:
                 self.alg.train_mode()
                 if self.distributed:  # every process starts from rank 0's weights
                     self.alg.broadcast_parameters()
-                while self.iteration < self.cfg.num_iterations and not stop.requested and not self._out_of_time():
+                while self._keep_going(stop):
                     obs, row = self._iteration(obs, stop)
                     if row is None:  # stopped mid-rollout: that rollout is dropped
                         break
@@ -806,6 +806,16 @@ class Trainer:
         actor = {k: v.detach().cpu().clone() for k, v in self.alg.get_policy().state_dict().items()}
         _write_policy(self.out / BEST_POLICY, rsl_rl_config(self.cfg), actor, self.best_meta)
 
+    def _keep_going(self, stop) -> bool:
+        """Another iteration? Over several ranks all must agree (one all-reduce), or the one still
+        training would wait for the others' collectives forever."""
+        go = self.iteration < self.cfg.num_iterations and not stop.requested and not self._out_of_time()
+        if self.distributed:
+            from kresl_warp.distributed import all_agree
+
+            go = all_agree(go)
+        return go
+
     def _out_of_time(self) -> bool:
         m = self.cfg.max_minutes
         return m is not None and self.wall_s >= 60.0 * m
@@ -819,7 +829,7 @@ class Trainer:
                 actions = alg.act(obs)
                 obs, rewards, dones, extras = env.step(actions)
                 alg.process_env_step(obs, rewards, dones, extras)
-                if stop.requested:
+                if stop.requested and not self.distributed:  # ranks stop together, between iterations
                     alg.storage.clear()
                     alg.transition.clear()
                     return obs, None
