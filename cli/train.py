@@ -21,30 +21,20 @@ def _auto_device() -> str:
     return "cuda:0" if wp.is_cuda_available() and torch.cuda.is_available() else "cpu"
 
 
-def _dist_rank() -> tuple[int, int] | None:
-    """(global rank, local rank) inside a torchrun worker with several processes, else None."""
-    import os
-
-    if int(os.environ.get("WORLD_SIZE", "1")) > 1 and "LOCAL_RANK" in os.environ:
-        return int(os.environ.get("RANK", "0")), int(os.environ["LOCAL_RANK"])
-    return None
-
-
 def _launch_torchrun(gpus: int) -> None:
     """Re-run this ``kresl train`` command under torchrun, one process per GPU, and exit with its code."""
-    import os
-    import subprocess
-    import sys
-
     import torch
+
+    from kresl_warp.distributed import launch
 
     have = torch.cuda.device_count() if torch.cuda.is_available() else 0
     if have < gpus:
         raise BadInput(f"--gpus {gpus} needs {gpus} CUDA devices; this machine has {have}")
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={gpus}",
-           "-m", "kresl_warp.cli.app", *sys.argv[1:]]
-    env = dict(os.environ, NCCL_NVLS_ENABLE=os.environ.get("NCCL_NVLS_ENABLE", "0"))
-    raise typer.Exit(code=subprocess.call(cmd, env=env))
+    raise typer.Exit(code=launch(gpus, cpu=False))
+
+
+BUFFERS = ("cpu", "newton")
+"""``--buffers``: MuJoCo-Warp's contact and constraint buffers sized for the CPU, or Newton's estimate."""
 
 
 def _resolve(tr, config, sets, *, kernel, steps, envs, device, seed, preset, terrain, push_stride, minutes, init):
@@ -97,16 +87,36 @@ def train(
     config: Path = ov.config_option(),
     sets: list[str] = ov.set_option(terrain=True),
     show_config: bool = ov.show_option(),
+    procs: int = typer.Option(1, "--procs", help="Train on the CPU in N processes (torchrun ranks, gloo): --envs "
+                              "split between them, gradients averaged; Warp's CPU device uses one core per "
+                              "process, so N = the free cores"),
+    buffers: str = typer.Option(None, "--buffers", help="MuJoCo-Warp contact/constraint buffers: cpu (32 contacts "
+                                "and 128 constraint rows per env; default on the CPU, where every slot costs "
+                                "time) or newton (Newton's estimate, 128 and 1024; default on GPUs)"),
 ) -> None:
     """Train the residual agent with PPO (rsl-rl-lib): TensorBoard logs, atomic checkpoints,
     Ctrl-C saves, --resume continues; ONNX + TorchScript policy and a learning curve at the end."""
     from kresl_warp import train as tr
 
-    rank = _dist_rank()
+    from kresl_warp.distributed import current_rank, launch
+
+    rank = current_rank()
     kernel_flag = kernel
     try:
         if gpus < 1:
             raise BadInput(f"--gpus must be >= 1, got {gpus}")
+        if procs < 1:
+            raise BadInput(f"--procs must be >= 1, got {procs}")
+        if gpus > 1 and procs > 1:
+            raise BadInput("--gpus runs one process per GPU, --procs several on the CPU; pass one of them")
+        if buffers is not None and buffers not in BUFFERS:
+            raise BadInput(f"--buffers must be one of {', '.join(BUFFERS)}, got {buffers!r}")
+        if procs > 1:
+            if device is not None and device != "cpu":
+                raise BadInput(f"--procs trains on the CPU; for GPUs use --gpus (got --device {device})")
+            device = "cpu"
+            if envs is not None and envs % procs != 0:
+                raise BadInput(f"--envs {envs} does not split into --procs {procs} equal parts")
         if gpus > 1 and rank is None:
             _launch_torchrun(gpus)  # re-runs this command once per GPU; does not return
         if push_stride is not None and push_stride < 1:
@@ -131,12 +141,22 @@ def train(
             raise BadInput("--init starts a new run from a policy; --resume continues a run's own weights, not both")
         if resume and (config is not None or sets):
             raise BadInput("--resume continues with the run's own train.json; --config and --set start a new run")
-        if out is not None and (resume or not show_config):
+        if rank is not None and rank.rank > 0:  # a torchrun worker of rank > 0 writes into a scratch folder
+            out = out / f".rank{rank.rank}"
+            if resume and seed is not None:  # each rank's train.json has its own seed (seed + rank)
+                seed += rank.rank
+        # fresh CPU ranks: the launching process checked --out
+        if out is not None and (resume or not show_config) and (rank is None or gpus > 1 or resume):
             checks.out_dir(out)
             tr.check_run_dir(out, resume)
         if resume:
             cfg = tr.load_train_config(out / tr.CONFIG)
-            for flag, given, saved in (("--envs", envs, cfg.num_envs), ("--seed", seed, cfg.seed),
+            if (procs > 1 or (cfg.ranks > 1 and cfg.env.sim.device == "cpu")) and cfg.ranks != procs:
+                raise BadInput(f"--resume: the run trained with --procs {cfg.ranks}; pass --procs {cfg.ranks}")
+            if procs > 1 and rank is None:
+                for r in range(1, procs):
+                    tr.check_run_dir(out / f".rank{r}", True)
+            for flag, given, saved in (("--envs", envs, cfg.num_envs * procs), ("--seed", seed, cfg.seed),
                                        ("--preset", preset, cfg.preset), ("--terrain", terrain, cfg.env.terrain)):
                 if given is not None and given != saved:
                     raise BadInput(f"--resume: {flag} {given} differs from the run's {saved}; start a new run instead")
@@ -148,13 +168,21 @@ def train(
             if minutes is not None:
                 cfg.max_minutes = float(minutes)
         else:
-            cfg = _resolve(tr, config, sets, kernel=kernel, steps=total, envs=envs, device=dev, seed=seed,
-                           preset=preset, terrain=terrain, push_stride=push_stride, minutes=minutes, init=init)
-        if rank is not None:  # one torchrun worker: its own GPU, seed and (for rank > 0) scratch folder
-            cfg.env.sim.device = f"cuda:{rank[1]}"
-            cfg.seed, cfg.env.seed, cfg.env.sim.seed = (s + rank[0] for s in (cfg.seed, cfg.env.seed, cfg.env.sim.seed))
-            if rank[0] > 0:
-                out = out / f".rank{rank[0]}"
+            cfg = _resolve(tr, config, sets, kernel=kernel, steps=total,
+                           envs=envs // procs if envs is not None else None, device=dev, seed=seed, preset=preset,
+                           terrain=terrain, push_stride=push_stride, minutes=minutes, init=init)
+            cfg.ranks = max(gpus, procs)
+            if procs > 1 and cfg.env.sim.device != "cpu":
+                raise BadInput(f"--procs trains on the CPU; the config's env.sim.device is {cfg.env.sim.device}")
+            if (buffers or ("cpu" if cfg.env.sim.device == "cpu" else "newton")) == "cpu":
+                from kresl_warp.sim import size_for_cpu
+
+                size_for_cpu(cfg.env.sim)  # fills nconmax/njmax only where the config leaves them to Newton
+            if rank is not None:  # one torchrun worker of a new run: seed + rank (on --resume its train.json's)
+                cfg.seed, cfg.env.seed, cfg.env.sim.seed = (s + rank.rank
+                                                            for s in (cfg.seed, cfg.env.seed, cfg.env.sim.seed))
+        if rank is not None and gpus > 1:  # one torchrun worker per GPU: its own GPU
+            cfg.env.sim.device = f"cuda:{rank.local_rank}"
         dev = cfg.env.sim.device = check_device(cfg.env.sim.device)
         if show_config:
             ov.show({"train": cfg})
@@ -168,6 +196,8 @@ def train(
         kernel = Path(kernel if kernel is not None else cfg.kernel)
         if cfg.init_policy and not resume:
             cfg.init_policy = str(tr.check_init_policy(cfg.init_policy, cfg).resolve())
+        if procs > 1 and rank is None:  # everything checked: re-run this command in each process
+            raise typer.Exit(code=launch(procs, cpu=True))
         checks.memory(f"train --envs {cfg.num_envs}", checks.world_bytes(cfg.num_envs)
                       + cfg.rollout_steps * checks.ROLLOUT_BYTES_PER_STEP, dev)
         import warp as wp
@@ -181,24 +211,39 @@ def train(
 
     if config is None:
         words = ["kresl", "train", "--kernel", cfg.kernel, "--steps", str(cfg.total_steps), "--envs",
-                 str(cfg.num_envs), "--device", dev, "--seed", str(cfg.seed), "--out", str(out), "--preset",
+                 str(cfg.num_envs * procs), "--device", dev, "--seed", str(cfg.seed), "--out", str(out), "--preset",
                  cfg.preset, "--terrain", cfg.env.terrain] + (["--resume"] if resume else []) + (
                      ["--minutes", str(minutes)] if minutes is not None else []) + (
                      ["--init", cfg.init_policy] if cfg.init_policy and not resume else []) + (
-                     ["--push-stride", str(push_stride)] if push_stride is not None else [])
+                     ["--push-stride", str(push_stride)] if push_stride is not None else []) + (
+                     ["--gpus", str(gpus)] if gpus > 1 else []) + (["--procs", str(procs)] if procs > 1 else []) + (
+                     ["--buffers", buffers] if buffers is not None else [])
     else:  # the file's settings, then only the flags given (a flag not given would override the file)
         given = [("--kernel", kernel_flag and cfg.kernel), ("--steps", steps), ("--envs", envs), ("--device", device),
                  ("--seed", seed), ("--preset", preset), ("--terrain", terrain), ("--minutes", minutes),
-                 ("--init", init and cfg.init_policy), ("--push-stride", push_stride)]
+                 ("--init", init and cfg.init_policy), ("--push-stride", push_stride),
+                 ("--gpus", gpus if gpus > 1 else None), ("--procs", procs if procs > 1 else None),
+                 ("--buffers", buffers)]
         words = ["kresl", "train", "--config", str(Path(config).resolve()), "--out", str(out)] + [
             w for flag, v in given if v is not None for w in (flag, str(v))]
     words += [w for item in sets or [] for w in ("--set", item)]
-    typer.echo(tr.config_summary(cfg), err=True)
-    trainer = tr.Trainer(cfg, out, prior, resume=resume, command=shlex.join(words),
-                         log=lambda line: typer.echo(line, err=True))
-    result = trainer.run()
+    quiet = rank is not None and rank.rank > 0  # rank 0 speaks for all ranks
+
+    def echo(line: str) -> None:
+        if not quiet:
+            typer.echo(line, err=True)
+
+    echo(tr.config_summary(cfg))
+    trainer = tr.Trainer(cfg, out, prior, resume=resume, command=shlex.join(words), log=echo)
+    try:
+        result = trainer.run()
+    finally:
+        if rank is not None:
+            from kresl_warp.distributed import shutdown
+
+            shutdown()
     if result.interrupted:
-        typer.echo(f"interrupted: checkpoint saved at iteration {result.iteration} in {out}", err=True)
+        echo(f"interrupted: checkpoint saved at iteration {result.iteration} in {out}")
         raise typer.Exit(code=130)
-    typer.echo(f"done: {result.iteration} iterations, {result.env_steps:,} env steps; policy.onnx, policy.pt and "
-               f"learning_curve.png in {out}; evaluate it with `kresl eval --agent {out}`", err=True)
+    echo(f"done: {result.iteration} iterations, {result.env_steps:,} env steps; policy.onnx, policy.pt and "
+         f"learning_curve.png in {out}; evaluate it with `kresl eval --agent {out}`")

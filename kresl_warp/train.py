@@ -172,6 +172,9 @@ class TrainConfig:
     actor has this run's architecture), e.g. to train a shipped agent on under a changed command
     generator or terrain; the critic and the optimizer start fresh. Empty: a new actor (rsl-rl's
     init, last layer scaled by ``ppo.output_gain``)."""
+    ranks: int = 1
+    """Processes training together (``--gpus N`` or ``--procs N``, see :mod:`kresl_warp.distributed`),
+    each with ``env.sim.num_envs`` envs; ``total_steps`` counts the env steps of all of them."""
     ppo: PPOConfig = field(default_factory=PPOConfig)
     env: ResidualEnvConfig = field(default_factory=ResidualEnvConfig)
 
@@ -185,8 +188,8 @@ class TrainConfig:
 
     @property
     def num_iterations(self) -> int:
-        """PPO iterations needed to reach ``total_steps``."""
-        return max(1, math.ceil(self.total_steps / self.rollout_steps))
+        """PPO iterations needed to reach ``total_steps`` (all ranks' rollouts together)."""
+        return max(1, math.ceil(self.total_steps / (self.rollout_steps * max(self.ranks, 1))))
 
 
 def preset_config(
@@ -703,19 +706,17 @@ class Trainer:
 
     # -------------------------------------------------------------- setup
     def _build(self) -> None:
-        from rsl_rl.runners import OnPolicyRunner
-
+        from kresl_warp.distributed import make_runner
         from kresl_warp.envs.residual import ResidualEnv
 
         torch.manual_seed(self.cfg.seed)
         np.random.seed(self.cfg.seed)
         self.env = ResidualEnv(self.cfg.env, self.prior)
         with redirect_stdout(io.StringIO()):  # rsl-rl prints the models
-            self.runner = OnPolicyRunner(self.env, copy.deepcopy(rsl_rl_config(self.cfg)), log_dir=None,
-                                         device=self.env.device)
+            self.runner = make_runner(self.env, copy.deepcopy(rsl_rl_config(self.cfg)), self.env.device)
         self.alg = self.runner.alg
         self.distributed = bool(getattr(self.runner, "is_distributed", False))
-        """Several torchrun processes: rsl-rl-lib averages the gradients over them (NCCL)."""
+        """Several torchrun processes: rsl-rl-lib averages the gradients over them (NCCL; gloo on the CPU)."""
         if self.resume:  # the checkpoint's weights come next
             return
         if self.cfg.init_policy:
@@ -771,7 +772,7 @@ class Trainer:
                 self.alg.train_mode()
                 if self.distributed:  # every process starts from rank 0's weights
                     self.alg.broadcast_parameters()
-                while self.iteration < self.cfg.num_iterations and not stop.requested and not self._out_of_time():
+                while self._keep_going(stop):
                     obs, row = self._iteration(obs, stop)
                     if row is None:  # stopped mid-rollout: that rollout is dropped
                         break
@@ -812,6 +813,16 @@ class Trainer:
         actor = {k: v.detach().cpu().clone() for k, v in self.alg.get_policy().state_dict().items()}
         _write_policy(self.out / BEST_POLICY, rsl_rl_config(self.cfg), actor, self.best_meta)
 
+    def _keep_going(self, stop) -> bool:
+        """Another iteration? Over several ranks all must agree (one all-reduce), or the one still
+        training would wait for the others' collectives forever."""
+        go = self.iteration < self.cfg.num_iterations and not stop.requested and not self._out_of_time()
+        if self.distributed:
+            from kresl_warp.distributed import all_agree
+
+            go = all_agree(go)
+        return go
+
     def _out_of_time(self) -> bool:
         m = self.cfg.max_minutes
         return m is not None and self.wall_s >= 60.0 * m
@@ -825,7 +836,7 @@ class Trainer:
                 actions = alg.act(obs)
                 obs, rewards, dones, extras = env.step(actions)
                 alg.process_env_step(obs, rewards, dones, extras)
-                if stop.requested:
+                if stop.requested and not self.distributed:  # ranks stop together, between iterations
                     alg.storage.clear()
                     alg.transition.clear()
                     return obs, None
@@ -838,7 +849,7 @@ class Trainer:
         t2 = time.perf_counter()
         if not all(math.isfinite(v) for v in losses.values()):
             raise RuntimeError(f"PPO losses are not finite: {losses}")
-        n = self.cfg.rollout_steps
+        n = self.cfg.rollout_steps * max(self.cfg.ranks, 1)  # all ranks' steps
         self.iteration += 1
         self.env_steps += n
         self.wall_s += t2 - t0
@@ -904,6 +915,8 @@ class Trainer:
                  f"{row['env_steps_per_s']:,.0f} env-steps/s  reward/step {row['reward_per_step']:.4f}  {ep}")
 
     def _finish(self) -> None:
+        if self.distributed and getattr(self.runner, "gpu_global_rank", 0) > 0:
+            return  # the same weights as rank 0's, which exports them
         export_policy(self.alg.get_policy(), self.out)
         if (self.out / METRICS).is_file() and _read_metrics(self.out / METRICS):
             plot_learning_curve(self.out / METRICS, self.out / "learning_curve.png")
@@ -914,4 +927,5 @@ def config_summary(cfg: TrainConfig) -> str:
     p = cfg.ppo
     return (f"preset {cfg.preset}: {cfg.num_envs} envs x {p.num_steps_per_env} steps = {cfg.rollout_steps} per "
             f"rollout, {p.num_mini_batches} minibatches x {p.num_learning_epochs} epochs, "
-            f"{cfg.num_iterations} iterations for {cfg.total_steps:,} steps on {cfg.env.sim.device}")
+            f"{cfg.num_iterations} iterations for {cfg.total_steps:,} steps on {cfg.env.sim.device}"
+            + (f", each of {cfg.ranks} ranks" if cfg.ranks > 1 else ""))

@@ -278,8 +278,12 @@ def test_train_show_config_layers_in_order(tmp_path):
 
 
 def test_train_show_config_of_the_fast_preset_is_the_preset():
+    from kresl_warp.sim import size_for_cpu
+
     t = _show("train", "--preset", "fast", "--device", "cpu")["train"]
-    want = json.loads(ov.render({"train": preset_config("fast", device="cpu")}))["train"]
+    want = preset_config("fast", device="cpu")
+    size_for_cpu(want.env.sim)  # on the CPU the contact/constraint buffers are sized for it (issue #26)
+    want = json.loads(ov.render({"train": want}))["train"]
     assert t == want
     assert t["env"]["sim"]["num_envs"] == 4096 and t["ppo"]["num_steps_per_env"] == PPOConfig().num_steps_per_env
 
