@@ -25,8 +25,9 @@ Presets (``--preset``):
   empirical observation normalisation, initial std 0.2 and the actor's last layer scaled by 0.01
   (the first policy is the kernel itself plus 1 cm of exploration noise), random initial episode
   lengths; and, for what the courses test, a discount for 200 Hz (gamma 0.998, a 2.5 s horizon),
-  an action-std floor of 0.05, half the targets drawn as U-turns behind the robot, and pushes up
-  to the sweep's 900 N (``FAST_PUSH_FORCE``, ``FAST_UTURN_PROB``; docs/deviations.md).
+  an action-std floor of 0.05, half the targets drawn as U-turns behind the robot, pushes up
+  to the sweep's 900 N, and a quarter of the training tiles holding seesaw-like ramps
+  (``FAST_PUSH_FORCE``, ``FAST_UTURN_PROB``, ``FAST_RAMPS_FRACTION``; docs/deviations.md).
 
 A run directory holds ``train.json`` (the whole resolved configuration, readable with
 :func:`load_train_config`; ``kresl train --config train.json`` repeats the run, and ``--set
@@ -79,6 +80,9 @@ FAST_PUSH_STRIDE = 5
 a 900 N push then carries the impulse of 180 N acting throughout, not 900 N x 0.3 s = 270 N s."""
 FAST_UTURN_PROB = 0.5
 """The fast preset's share of U-turn targets (every course target after the first is one)."""
+FAST_RAMPS_FRACTION = 0.25
+"""The fast preset's share of ramps tiles in the training mix (planks with a lip at the foot of an
+incline, as on the seesaw; the paper's mix has none)."""
 
 RUN_KIND = "kresl-train"
 """Marker in ``train.json`` that identifies a training run directory."""
@@ -237,6 +241,8 @@ def preset_config(
     env.push.force = FAST_PUSH_FORCE
     env.push.substep_stride = FAST_PUSH_STRIDE
     env.target_uturn_prob = FAST_UTURN_PROB
+    if terrain == "training_mix":
+        env.terrain_overrides = {"ramps_fraction": str(FAST_RAMPS_FRACTION)}
     return TrainConfig(preset=preset, total_steps=total_steps, seed=seed, ppo=PPOConfig(), env=env)
 
 

@@ -15,7 +15,7 @@ from kresl_warp.errors import BadInput
 from kresl_warp.cli.terrain import terrain_app
 from kresl_warp.terrains import TERRAINS, make_terrain
 from kresl_warp.terrains.heightgrid import HeightGrid
-from kresl_warp.terrains.training_mix import BUMPS, PERLIN
+from kresl_warp.terrains.training_mix import BUMPS, PERLIN, RAMPS
 
 runner = CliRunner()
 
@@ -344,6 +344,52 @@ def test_training_mix_tiles():
     mix.add_static(b)
     assert [int(t) for t in b.shape_type] == [int(newton.GeoType.PLANE), int(newton.GeoType.HFIELD)]
     assert all(w == -1 for w in b.shape_world) and all(bd == -1 for bd in b.shape_body)
+
+
+def test_training_mix_ramps():
+    """Ramps tiles: their share of tiles and of episodes, and each plank measured on the ground
+    itself: a lip in range at both ends, no incline steeper than the limit, sides that drop to
+    the floor, a clear spawn point at the tile centre."""
+    from kresl_warp.envs.episode import SpawnPlan
+
+    paper = make_terrain("training_mix", {"tiles_x": "4", "tiles_y": "4"})
+    assert paper.params.ramps_fraction == 0.0 and not np.any(paper.tile_kinds == RAMPS)
+    mix = make_terrain("training_mix", {"tiles_x": "4", "tiles_y": "4", "ramps_fraction": "0.25"})
+    p, kinds = mix.params, mix.tile_kinds
+    assert (kinds == RAMPS).sum() == 4 and (kinds == BUMPS).sum() == 9 and (kinds == PERLIN).sum() == 3
+    tiles = mix.sample_tiles(40000, np.random.default_rng(0))
+    assert np.mean(kinds[tiles] == RAMPS) == pytest.approx(0.25, abs=0.01)
+    assert np.mean(kinds[tiles] == BUMPS) == pytest.approx(0.75 * 0.75, abs=0.01)
+    plan = SpawnPlan.for_terrain(mix)  # the device sampler draws with the same shares
+    assert plan.frac_a == pytest.approx(mix.bumps_share) and set(kinds[plan.pool_b]) == {PERLIN, RAMPS}
+
+    ramps = mix.ramps
+    assert len(ramps) == 4 * p.ramps_per_tile and set(ramps[:, 0].astype(int)) == set(np.flatnonzero(kinds == RAMPS))
+    centres = mix.tile_centres
+    tan_max = math.tan(math.radians(p.ramp_slope_max_deg))
+    for tile, cx, cy, heading, length, width, lip, slope in ramps:
+        axis, side = np.array([math.cos(heading), math.sin(heading)]), np.array([-math.sin(heading), math.cos(heading)])
+        c = np.array([cx, cy])
+        # both ends: floor just outside, a lip in [lip_min, lip_max] just inside
+        for sgn in (-1.0, 1.0):
+            inside = mix.height_at((c + sgn * (0.5 * length - 0.06) * axis)[None])[0]
+            outside = mix.height_at((c + sgn * (0.5 * length + 0.06) * axis)[None])[0]
+            assert outside == pytest.approx(0.0, abs=1e-9)
+            assert p.ramp_lip_min - 1e-9 <= inside - 0.06 * math.tan(slope) <= p.ramp_lip_max + 0.01
+        # along the axis no steeper than the limit (between grid points, half a metre in from the ends)
+        u = np.linspace(-0.5 * length + 0.1, 0.5 * length - 0.1, 200)
+        h = mix.height_at(c + u[:, None] * axis)
+        assert np.all(np.abs(np.diff(h) / np.diff(u)) <= tan_max + 0.05)
+        assert h.max() <= p.ramp_lip_max + tan_max * 0.5 * p.ramp_length_max + 1e-9
+        # a side drop: the floor (or another plank) beside it
+        beside = mix.height_at((c + (0.5 * width + 0.08) * side)[None])[0]
+        assert beside < mix.height_at(c[None])[0] - 0.01
+        # inside its tile, clear of the tile centre
+        assert mix.tile_of(c[None])[0] == tile
+        assert np.linalg.norm(c - centres[int(tile), :2]) - 0.5 * length >= p.ramp_clear_radius - 1e-9
+    assert np.all(centres[kinds == RAMPS, 2] == 0.0)
+    with pytest.raises(BadInput, match="does not fit"):
+        make_terrain("training_mix", {"ramps_fraction": "0.25", "tile_size": "4"})
 
 
 # -- CLI ------------------------------------------------------------------------------------------

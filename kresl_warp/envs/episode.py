@@ -458,7 +458,7 @@ class SpawnPlan:
     pool_a: np.ndarray
     """Indices drawn with probability ``frac_a`` (bumps tiles of the training mix). Shape: (Ka,)."""
     pool_b: np.ndarray
-    """Indices drawn otherwise (Perlin tiles). Shape: (Kb,)."""
+    """Indices drawn otherwise (Perlin and ramps tiles). Shape: (Kb,)."""
     frac_a: float
     arena_half: float
     """Half side of the square around the spawn point that targets stay in [m]."""
@@ -467,7 +467,7 @@ class SpawnPlan:
     def for_terrain(cls, terrain, margin: float = 0.5) -> SpawnPlan:
         """The plan of ``terrain``: ``None`` (flat plane) spawns at the origin, unbounded; a
         :class:`~kresl_warp.terrains.TrainingMix` draws a bumps tile with probability
-        ``bumps_fraction``, else a Perlin tile, targets inside the tile less ``margin``; any other
+        ``bumps_share``, else a Perlin or ramps tile, targets inside the tile less ``margin``; any other
         terrain draws one of its ``spawn_points()`` uniformly, unbounded."""
         from kresl_warp.terrains.training_mix import BUMPS, TrainingMix
 
@@ -482,7 +482,7 @@ class SpawnPlan:
             b = np.flatnonzero(kinds != BUMPS).astype(np.int32)
             half = max(0.5 * terrain.params.tile_size - margin, 0.0)
             return cls(pts, a if len(a) else everything, b if len(b) else everything,
-                       float(terrain.params.bumps_fraction), half)
+                       float(terrain.bumps_share), half)
         pts = np.asarray(terrain.spawn_points(), dtype=np.float64).reshape(-1, 3)
         everything = np.arange(len(pts), dtype=np.int32)
         return cls(pts, everything, everything, 1.0, UNBOUNDED)
