@@ -9,6 +9,7 @@ import typer
 from kresl_warp import checks
 from kresl_warp import overrides as ov
 from kresl_warp.cli.common import check_device, fail, interrupted
+from kresl_warp.config import T_STANCE
 
 
 def collect(
@@ -16,7 +17,7 @@ def collect(
     envs: int = typer.Option(16, help="Parallel envs"),
     workers: int = typer.Option(0, help="QP worker processes (0: main process)"),
     gait: str = typer.Option("trot", help="walk | trot | bound"),
-    stance: float = typer.Option(0.2, help="Stance duration t_stance \\[s] (0.05 to 1)"),
+    stance: float = typer.Option(T_STANCE, help="Stance duration t_stance \\[s] (0.05 to 1)"),
     variations: str = typer.Option("none", help="none | ext (random step or ride height per target)"),
     seed: int = typer.Option(0),
     out: Path = typer.Option(Path("data/trot"), help="Output folder (dataset.npz + dataset.json)"),

@@ -64,10 +64,7 @@ from typing import Any
 
 import warp as wp
 
-from kresl_warp.config import CommandConfig
-
-TARGET_DISTANCE = (2.5, 4.0)
-"""Default range of the distance of a newly sampled target from the base [m] (SPEC: >= 2.5 m)."""
+from kresl_warp.config import TARGET_DISTANCE, CommandConfig
 
 
 @wp.struct

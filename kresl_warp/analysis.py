@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from kresl_warp.config import SimConfig, atomic_write_text, save_png
+from kresl_warp.config import RIDE_HEIGHT, STEP_HEIGHT, T_STANCE, SimConfig, atomic_write_text, save_png
 
 VX = np.round(np.linspace(-0.5, 0.5, 11), 3)
 VY = np.round(np.linspace(-0.2, 0.2, 5), 3)
@@ -54,7 +54,7 @@ class _Runner:
     """One controller (``"mpc"`` or a kernel checkpoint) on a World, behind a common step()."""
 
     def __init__(self, controller: str, num_envs: int, device: str, gait: str = "trot",
-                 t_stance: float | None = 0.2, seed: int = 0):
+                 t_stance: float | None = T_STANCE, seed: int = 0):
         from kresl_warp.sim import World
 
         self.world = World(SimConfig(num_envs=num_envs, device=device, init_height=0.28, seed=seed))
@@ -193,8 +193,8 @@ def ext_following(kernel: str, ride_heights=(0.20, 0.24, 0.28), step_heights=(0.
     n_r, n_s = len(ride_heights), len(step_heights)
     run = _Runner(kernel, n_r + n_s, device)
     run.ctrl.set_command(np.tile([vx, 0.0, 0.0], (n_r + n_s, 1)))
-    ride = np.r_[np.asarray(ride_heights, np.float32), np.full(n_s, 0.24, np.float32)]
-    step = np.r_[np.full(n_r, 0.10, np.float32), np.asarray(step_heights, np.float32)]
+    ride = np.r_[np.asarray(ride_heights, np.float32), np.full(n_s, RIDE_HEIGHT, np.float32)]
+    step = np.r_[np.full(n_r, STEP_HEIGHT, np.float32), np.asarray(step_heights, np.float32)]
     run.ctrl.ride_height.assign(ride)
     run.ctrl.step_height.assign(step)
     steps, skip = int(seconds / 0.005), int(settle / 0.005)

@@ -34,6 +34,17 @@ NUM_JOINTS = 12
 STAND_Q = (0.0, 0.9, -1.8)
 """Nominal standing joint angles of one leg (abduction, hip, knee) [rad]."""
 
+# Locomotion defaults shared by every controller (the fields of ResidualEnvConfig, the kernel
+# controller, the MPC expert and the data collection default to these; no copies elsewhere).
+T_STANCE = 0.2
+"""Stance duration [s] of the trot the kernels' training data was collected with."""
+STEP_HEIGHT = 0.10
+"""Step-height command [m] (SPEC default; an input of kernel-ext and the MPC's swing)."""
+RIDE_HEIGHT = 0.24
+"""Ride-height command [m] (SPEC default; an input of kernel-ext and the MPC's stance)."""
+TARGET_DISTANCE = (2.5, 4.0)
+"""Distance of a newly drawn target from the base [m], uniform (SPEC: >= 2.5 m)."""
+
 
 @dataclass
 class PDConfig:
@@ -177,6 +188,9 @@ class SimConfig:
     foot_friction: float = field(default=0.8, metadata={"ge": 0})
     contact_gap: float = field(default=0.01, metadata={"ge": 0})
     """Contact detection gap of the robot's shapes [m]."""
+    contact_dist: float = field(default=2e-3, metadata={"ge": 0})
+    """A MuJoCo-Warp contact whose signed distance is at most this [m] (negative: penetration)
+    counts as a touch: a foot contact, or a body contact for the fall test."""
     gravity: float = -9.81
     """Gravity along world z [m/s^2]."""
     use_graph: bool = True
@@ -186,18 +200,6 @@ class SimConfig:
     @property
     def control_dt(self) -> float:
         return self.physics_dt * self.substeps
-
-
-@dataclass
-class RunConfig:
-    """Everything a run needs; written next to every run's outputs."""
-
-    sim: SimConfig = field(default_factory=SimConfig)
-    pd: PDConfig = field(default_factory=PDConfig)
-    command: CommandConfig = field(default_factory=CommandConfig)
-    lpf: LPFConfig = field(default_factory=LPFConfig)
-    push: PushConfig = field(default_factory=PushConfig)
-    gait: str = "trot"
 
 
 T = TypeVar("T")

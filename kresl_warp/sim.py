@@ -420,7 +420,8 @@ class World:
         wp.launch(
             _contacts_kernel,
             dim=data.contact.dist.shape[0],
-            inputs=[data.nacon, data.contact.geom, data.contact.dist, data.contact.worldid, self.geom_role, 2e-3],
+            inputs=[data.nacon, data.contact.geom, data.contact.dist, data.contact.worldid, self.geom_role,
+                    float(self.cfg.contact_dist)],
             outputs=[self.foot_contact, self.body_contact],
             device=d,
         )

@@ -8,7 +8,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from kresl_warp.config import GAITS, SEED, CommandConfig, LPFConfig, PDConfig, PushConfig, SimConfig
+from kresl_warp.config import (
+    GAITS,
+    RIDE_HEIGHT,
+    SEED,
+    STEP_HEIGHT,
+    T_STANCE,
+    TARGET_DISTANCE,
+    CommandConfig,
+    LPFConfig,
+    PDConfig,
+    PushConfig,
+    SimConfig,
+)
 
 
 @dataclass
@@ -64,7 +76,7 @@ class ResidualEnvConfig:
     fall: FallConfig = field(default_factory=FallConfig)
     gait: str = field(default="trot", metadata={"choices": tuple(GAITS)})
     """Gait the kernel is driven with."""
-    t_stance: float = field(default=0.2, metadata={"gt": 0})
+    t_stance: float = field(default=T_STANCE, metadata={"gt": 0})
     """Stance duration [s]; 0.2 s is the trot the kernel's training data was collected with."""
     episode_s: float = field(default=60.0, metadata={"gt": 0})
     """Episode length [s] (the paper's 60 s target-count window)."""
@@ -72,11 +84,11 @@ class ResidualEnvConfig:
     """Residual [m] per unit of policy action: an action of +-1 is a +-5 cm residual."""
     action_clip: float = field(default=0.05, metadata={"ge": 0})
     """Each residual component is clipped to +-action_clip [m] before the low-pass filter."""
-    step_height: float = field(default=0.10, metadata={"gt": 0})
+    step_height: float = field(default=STEP_HEIGHT, metadata={"gt": 0})
     """Step-height command fed to the kernel [m] (used by kernel-ext only; SPEC default)."""
-    ride_height: float = field(default=0.24, metadata={"gt": 0})
+    ride_height: float = field(default=RIDE_HEIGHT, metadata={"gt": 0})
     """Ride-height command fed to the kernel [m] (used by kernel-ext only; SPEC default)."""
-    target_distance: tuple[float, float] = field(default=(2.5, 4.0), metadata={"gt": 0, "ordered": True})
+    target_distance: tuple[float, float] = field(default=TARGET_DISTANCE, metadata={"gt": 0, "ordered": True})
     """Distance of a new target from the base [m], uniform."""
     target_uturn_prob: float = field(default=0.0, metadata={"ge": 0, "le": 1})
     """Probability that a new target lies behind the trunk (a U-turn, as every course target after

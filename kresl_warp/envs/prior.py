@@ -22,7 +22,7 @@ import torch
 from torch import nn
 
 from kresl_warp.errors import BadInput
-from kresl_warp.config import STAND_Q
+from kresl_warp.config import RIDE_HEIGHT, STAND_Q, STEP_HEIGHT, T_STANCE
 
 
 class NominalPrior(nn.Module):
@@ -34,7 +34,7 @@ class NominalPrior(nn.Module):
     Built in process only: :func:`load_prior` reads fitted kernel checkpoints, not this module.
     """
 
-    def __init__(self, t_stance: float = 0.2):
+    def __init__(self, t_stance: float = T_STANCE):
         super().__init__()
         from kresl_warp.kinematics import foot_positions
 
@@ -70,7 +70,7 @@ def check_prior(prior: nn.Module, device: str) -> None:
     z = torch.zeros(2, device=dev)
     try:
         with torch.no_grad():
-            out = prior(torch.zeros(2, 2, device=dev), z, torch.full((2, 4), 0.5, device=dev), z + 0.1, z + 0.24)
+            out = prior(torch.zeros(2, 2, device=dev), z, torch.full((2, 4), 0.5, device=dev), z + STEP_HEIGHT, z + RIDE_HEIGHT)
     except Exception as exc:  # a foreign module: any failure is bad input
         sig = "(v_cmd, yaw_cmd, phase_norm, step_height, ride_height)"
         raise BadInput(f"the kernel does not take {sig}: {exc}") from None

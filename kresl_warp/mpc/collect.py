@@ -23,9 +23,20 @@ from pathlib import Path
 
 import numpy as np
 
-from kresl_warp.config import GAITS, SEED, SimConfig, atomic_write_text, atomic_write_via, to_dict
+from kresl_warp.config import (
+    GAITS,
+    RIDE_HEIGHT,
+    SEED,
+    STEP_HEIGHT,
+    T_STANCE,
+    TARGET_DISTANCE,
+    SimConfig,
+    atomic_write_text,
+    atomic_write_via,
+    to_dict,
+)
 from kresl_warp.mpc import swing as sw
-from kresl_warp.mpc.expert import DEFAULT_RIDE_HEIGHT, DEFAULT_STEP_HEIGHT, MPCExpert
+from kresl_warp.mpc.expert import MPCExpert
 
 STEP_HEIGHT_RANGE = (0.05, 0.18)
 RIDE_HEIGHT_RANGE = (0.18, 0.28)
@@ -50,7 +61,7 @@ class CollectConfig:
     workers: int = field(default=0, metadata={"ge": 0})
     """QP worker processes (0: solve in the main process)."""
     gait: str = field(default="trot", metadata={"choices": tuple(GAITS)})
-    t_stance: float = field(default=0.2, metadata={"ge": 0.05, "le": 1.0})
+    t_stance: float = field(default=T_STANCE, metadata={"ge": 0.05, "le": 1.0})
     """Stance duration of the collection gait [s] (paper: trot with 0.2 s)."""
     variations: str = field(default="none", metadata={"choices": ("none", "ext")})
     """"none" or "ext" (random step or ride height per target)."""
@@ -58,7 +69,7 @@ class CollectConfig:
     """Seed of the targets, the expert and the world (``sim.seed`` follows it)."""
     device: str = "cpu"
     """Warp device (``sim.device`` follows it)."""
-    target_range: tuple[float, float] = field(default=(2.5, 4.0), metadata={"gt": 0, "ordered": True})
+    target_range: tuple[float, float] = field(default=TARGET_DISTANCE, metadata={"gt": 0, "ordered": True})
     """Distance of each new target [m] (SPEC: >= 2.5 m)."""
     max_target_time: float = field(default=60.0, metadata={"gt": 0})
     """Seconds allowed per target before the segment is abandoned."""
@@ -103,16 +114,16 @@ def collect(cfg: CollectConfig, progress=None) -> tuple[dict[str, np.ndarray], C
                        target_range=cfg.target_range)
     rng = np.random.default_rng(cfg.seed)
     n = cfg.envs
-    step_h = np.full(n, DEFAULT_STEP_HEIGHT, np.float32)
-    ride_h = np.full(n, DEFAULT_RIDE_HEIGHT, np.float32)
+    step_h = np.full(n, STEP_HEIGHT, np.float32)
+    ride_h = np.full(n, RIDE_HEIGHT, np.float32)
 
     def draw_variation(mask: np.ndarray) -> None:
         if cfg.variations != "ext" or not mask.any():
             return
         k = int(mask.sum())
         use_step = rng.random(k) < 0.5
-        step_h[mask] = np.where(use_step, rng.uniform(*STEP_HEIGHT_RANGE, k), DEFAULT_STEP_HEIGHT)
-        ride_h[mask] = np.where(use_step, DEFAULT_RIDE_HEIGHT, rng.uniform(*RIDE_HEIGHT_RANGE, k))
+        step_h[mask] = np.where(use_step, rng.uniform(*STEP_HEIGHT_RANGE, k), STEP_HEIGHT)
+        ride_h[mask] = np.where(use_step, RIDE_HEIGHT, rng.uniform(*RIDE_HEIGHT_RANGE, k))
         expert.step_height.assign(step_h)
         expert.ride_height.assign(ride_h)
 
