@@ -64,7 +64,7 @@ from typing import Any
 
 import warp as wp
 
-from kresl_warp.config import TARGET_DISTANCE, CommandConfig
+from kresl_warp.config import CommandConfig
 
 
 @wp.struct
@@ -353,49 +353,10 @@ def command_reset(
         line[i, 4] = 0.0
 
 
-@wp.kernel
-def command_sample_targets(
-    base_pos: Any,
-    mask: wp.array(dtype=wp.int32),
-    seed: int,
-    r_min: float,
-    r_max: float,
-    sample_count: wp.array(dtype=wp.int32),
-    target: wp.array2d(dtype=float),
-):
-    """New targets for envs with ``mask != 0``: uniform direction, distance in [r_min, r_max]
-    from the current base position. Launch with ``dim=num_envs``.
-
-    Deterministic: the draw depends only on ``(seed, env index, sample_count[env])``, and
-    ``sample_count`` is incremented for every sampled env (so pass e.g. the ``reached`` flags as
-    the mask each step).
-
-    Args:
-        base_pos: base position (layouts as in :data:`command_step`).
-        mask: envs that get a new target. Shape: (num_envs,), int32
-        seed: random seed.
-        r_min, r_max: distance range [m] (default :data:`TARGET_DISTANCE`).
-        sample_count: in/out per-env number of targets drawn so far. Shape: (num_envs,), int32
-        target: out, planar target (x, y) [m]. Shape: (num_envs, 2)
-    """
-    i = wp.tid()
-    if mask[i] == 0:
-        return
-    state = wp.rand_init(seed, i)
-    state = wp.rand_init(wp.randi(state), sample_count[i])
-    angle = 2.0 * wp.pi * wp.randf(state)
-    r = r_min + (r_max - r_min) * wp.randf(state)
-    xy = _planar_xy(base_pos, i)
-    target[i, 0] = xy[0] + r * wp.cos(angle)
-    target[i, 1] = xy[1] + r * wp.sin(angle)
-    sample_count[i] = sample_count[i] + 1
-
-
 # The three pose layouts, compiled with the module (no implicit overload build mid-capture).
 _VEC = {"base_pos": wp.array(dtype=wp.vec3), "base_quat": wp.array(dtype=wp.quat)}
 _FLT = {"base_pos": wp.array2d(dtype=float), "base_quat": wp.array2d(dtype=float)}
 _TRF = {"base_pos": wp.array(dtype=wp.transform), "base_quat": wp.array(dtype=wp.transform)}
 for _types in (_VEC, _FLT, _TRF):
     wp.overload(command_step, _types)
-    wp.overload(command_sample_targets, {"base_pos": _types["base_pos"]})
 del _types

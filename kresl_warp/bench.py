@@ -21,7 +21,7 @@ import warp as wp
 from kresl_warp.config import STAND_Q, SimConfig
 from kresl_warp.config import gait as gait_params
 from kresl_warp.kernels.ik import joint_angles_flat_kernel, leg_fk
-from kresl_warp.locomotion import CommandGait
+from kresl_warp.pipeline import CommandGait
 
 
 @wp.kernel

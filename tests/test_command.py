@@ -9,15 +9,14 @@ import numpy as np
 import pytest
 import warp as wp
 
-from kresl_warp.config import CommandConfig
+from kresl_warp.config import TARGET_DISTANCE, CommandConfig
 from kresl_warp.kernels.command import (
     LINE_WIDTH,
-    TARGET_DISTANCE,
     command_params,
     command_reset,
-    command_sample_targets,
     command_step,
 )
+from kresl_warp.kernels.targets import UNBOUNDED, target_kernel
 
 DT = 0.005
 """Control step (200 Hz) [s]."""
@@ -127,6 +126,16 @@ def yaw_quat(yaw):
     return np.stack([z, z, np.sin(yaw / 2), np.cos(yaw / 2)], 1)
 
 
+def sample_targets(pose_np, mask, seed, count, target, device):
+    """The one target sampler (kernels/targets.py) with no arena and no U-turns, as the
+    controllers' own chase uses it. ``pose_np``: (n, 7) position + xyzw quaternion."""
+    n = len(pose_np)
+    root_tf = wp.array(np.asarray(pose_np, np.float32), dtype=wp.transform, device=device)
+    arena = wp.array(np.tile(np.array([0.0, 0.0, UNBOUNDED], np.float32), (n, 1)), dtype=wp.vec3, device=device)
+    wp.launch(target_kernel, n, device=device,
+              inputs=[root_tf, mask, seed, TARGET_DISTANCE[0], TARGET_DISTANCE[1], 0.0, 0.0, arena, count, target])
+
+
 # ----------------------------------------------------------------------------------------------
 # A batch of envs on the device, driven by an ideal holonomic base integrated in NumPy
 # ----------------------------------------------------------------------------------------------
@@ -167,9 +176,8 @@ class Batch:
                           self.phase, self.line, self.distance, self.reached])
 
     def sample(self, mask):
-        wp.launch(command_sample_targets, self.n, device=self.device,
-                  inputs=[self.pos, mask, self.seed, TARGET_DISTANCE[0], TARGET_DISTANCE[1],
-                          self.count, self.target])
+        pose = np.concatenate([self.pos.numpy(), self.quat.numpy()], axis=1)
+        sample_targets(pose, mask, self.seed, self.count, self.target, self.device)
 
     def integrate(self, cmd):
         """Ideal base: body-frame (vx, vy) and yaw rate applied exactly for one control step."""
@@ -545,7 +553,7 @@ def _peak_speed(distance: float) -> float:
 
 def test_reaches_targets_kinematic(device):
     """256 envs with random headings chase 3 consecutive random targets (drawn by
-    command_sample_targets) with an ideal base: every one is reached within the derived bound."""
+    the one target sampler) with an ideal base: every one is reached within the derived bound."""
     t1, t2 = _time_bounds()
     rng = np.random.default_rng(5)
     n, goals = 256, 3
@@ -587,7 +595,7 @@ def test_sample_targets(device):
     rng = np.random.default_rng(6)
     n = 4000
     pos_np = rng.uniform(-5, 5, (n, 3)).astype(np.float32)
-    pos = wp.array(pos_np, dtype=wp.vec3, device=device)
+    pose = np.concatenate([pos_np, np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))], axis=1)
     mask_np = (rng.random(n) < 0.5).astype(np.int32)
     mask = wp.array(mask_np, dtype=wp.int32, device=device)
     old = np.full((n, 2), 123.0, np.float32)
@@ -595,8 +603,7 @@ def test_sample_targets(device):
     def draw(seed, count_np):
         target = wp.array(old, dtype=float, device=device)
         count = wp.array(count_np, dtype=wp.int32, device=device)
-        wp.launch(command_sample_targets, n, device=device,
-                  inputs=[pos, mask, seed, TARGET_DISTANCE[0], TARGET_DISTANCE[1], count, target])
+        sample_targets(pose, mask, seed, count, target, device)
         return target.numpy().copy(), count.numpy().copy()
 
     zeros = np.zeros(n, np.int32)

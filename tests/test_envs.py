@@ -20,6 +20,7 @@ from kresl_warp.errors import BadInput
 from kresl_warp.config import STAND_Q, SimConfig
 from kresl_warp.envs import OBS_DIM, NominalPrior, ResidualEnvConfig, RewardConfig, check_prior, load_prior, obs_slices
 from kresl_warp.envs import episode as ep
+from kresl_warp.kernels import targets as tg
 from kresl_warp.kernels.reward import NUM_TERMS, TERM_NAMES, reward_kernel, reward_params
 
 # ----------------------------------------------------------------------------------------------
@@ -213,7 +214,7 @@ def test_spawn_and_targets_on_the_training_mix(device):
     tf[:, 6] = 1.0
     target = wp.zeros((n, 2), dtype=float, device=device)
     count = wp.zeros(n, dtype=wp.int32, device=device)
-    wp.launch(ep.target_kernel, dim=n, device=device,
+    wp.launch(tg.target_kernel, dim=n, device=device,
               inputs=[wp.array(tf, dtype=wp.transform, device=device), ones, 3, 2.5, 4.0, 0.0, 0.5, arena],
               outputs=[count, target])
     t = target.numpy()
@@ -233,7 +234,7 @@ def test_uturn_targets_lie_behind(device):
     tf[:, 5], tf[:, 6] = np.sin(yaw / 2), np.cos(yaw / 2)
     arena = wp.array(np.tile([0.0, 0.0, 1e6], (n, 1)).astype(np.float32), dtype=wp.vec3, device=device)
     target = wp.zeros((n, 2), dtype=float, device=device)
-    wp.launch(ep.target_kernel, dim=n, device=device,
+    wp.launch(tg.target_kernel, dim=n, device=device,
               inputs=[wp.array(tf, dtype=wp.transform, device=device), wp.ones(n, dtype=wp.int32, device=device),
                       5, 2.5, 4.0, p, spread, arena],
               outputs=[wp.zeros(n, dtype=wp.int32, device=device), target])

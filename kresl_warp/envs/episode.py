@@ -2,12 +2,12 @@
 
 One environment step is two captured graphs (see :mod:`kresl_warp.envs.residual`):
 
-1. the world's control step, whose control hook is :data:`residual_feet_kernel`
-   (clip -> low-pass filter -> add to the kernel's feet -> IK -> PD targets), then PD + physics;
+1. the world's control step, whose control hook is the pipeline's residual + IK
+   (:meth:`kresl_warp.pipeline.Pipeline.act`), then PD + physics;
 2. the environment's post step: :data:`termination_kernel` (falls, time-outs, target distance),
    the reward (``kernels/reward.py``), :data:`episode_stats_kernel`, :data:`clear_episode_kernel`,
-   :data:`respawn_kernel` + world reset for finished episodes, :data:`target_kernel` for reached
-   targets and new episodes, the command generator, the gait clock, the observation.
+   :data:`respawn_kernel` + world reset for finished episodes, the pipeline's target sampler for
+   reached targets and new episodes, its command generator and gait clock, the observation.
 
 Every random draw is counter based (``wp.rand_init(seed, env)`` re-seeded by a per-env counter),
 so a replayed graph draws new numbers each step and a run is reproducible from its seed.
@@ -22,9 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from kresl_warp.kernels.command import quat_yaw
-from kresl_warp.kernels.ik import leg_fk, leg_ik
-from kresl_warp.kernels.lpf import lpf_update
+from kresl_warp.kernels.ik import leg_fk
+from kresl_warp.kernels.targets import UNBOUNDED
 
 STAT_NAMES = (
     "steps",
@@ -49,60 +48,6 @@ terms), then per finished episode (count, successes, falls, time-outs, blow-ups,
 
 NUM_STATS = len(STAT_NAMES)
 
-UNBOUNDED = 1.0e6
-"""Arena half-size meaning "no bound" [m]."""
-
-
-# ----------------------------------------------------------------------------------------------
-# Control hook (inside the world's captured control step)
-# ----------------------------------------------------------------------------------------------
-
-
-@wp.kernel
-def residual_feet_kernel(
-    actions: wp.array2d(dtype=float),
-    scale: float,
-    clip: float,
-    alpha: float,
-    prior_feet: wp.array2d(dtype=float),
-    r_lpf: wp.array2d(dtype=float),
-    feet: wp.array2d(dtype=float),
-    q_target: wp.array2d(dtype=float),
-    unreachable: wp.array2d(dtype=wp.int32),
-):
-    """Residual -> foot targets -> joint targets. Launch with ``dim=(num_envs, 4)``.
-
-    ``r = clip(scale * a, +-clip)`` (a non-finite action counts as 0), ``r_lpf = alpha r +
-    (1 - alpha) r_lpf``, ``feet = prior_feet + r_lpf``, then IK into ``q_target``.
-
-    Args:
-        actions: policy actions. Shape: (num_envs, 12)
-        scale: residual per unit action [m].
-        clip: residual bound [m].
-        alpha: low-pass coefficient.
-        prior_feet: the frozen kernel's trunk-frame foot targets [m]. Shape: (num_envs, 12)
-        r_lpf: in/out filtered residual [m]. Shape: (num_envs, 12)
-        feet: out, final foot targets [m]. Shape: (num_envs, 12)
-        q_target: out, PD joint targets [rad]. Shape: (num_envs, 12)
-        unreachable: out, 1 where IK clamped the target. Shape: (num_envs, 4), int32
-    """
-    i, leg = wp.tid()
-    p = wp.vec3(0.0)
-    for k in range(3):
-        j = 3 * leg + k
-        a = actions[i, j]
-        if not wp.isfinite(a):
-            a = 0.0
-        r = wp.clamp(scale * a, -clip, clip)
-        f = lpf_update(r, r_lpf[i, j], alpha)
-        r_lpf[i, j] = f
-        x = prior_feet[i, j] + f
-        feet[i, j] = x
-        p[k] = x
-    qj, flag = leg_ik(leg, p)
-    for k in range(3):
-        q_target[i, 3 * leg + k] = qj[k]
-    unreachable[i, leg] = wp.int32(flag)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -320,82 +265,6 @@ def respawn_kernel(
     arena[i] = wp.vec3(pt[0], pt[1], arena_half)
 
 
-@wp.func
-def _inside(x: float, y: float, box: wp.vec3) -> bool:
-    return wp.abs(x - box[0]) <= box[2] and wp.abs(y - box[1]) <= box[2]
-
-
-@wp.kernel
-def target_kernel(
-    root_tf: wp.array(dtype=wp.transform),
-    mask: wp.array(dtype=wp.int32),
-    seed: int,
-    r_min: float,
-    r_max: float,
-    uturn_prob: float,
-    uturn_spread: float,
-    arena: wp.array(dtype=wp.vec3),
-    sample_count: wp.array(dtype=wp.int32),
-    target: wp.array2d(dtype=float),
-):
-    """New planar targets where ``mask != 0``: uniform direction (or, with probability
-    ``uturn_prob``, behind the trunk within ``+-uturn_spread`` of straight back: a U-turn as the
-    courses make them), distance U[r_min, r_max] from the trunk, redrawn (up to 8 times, uniform)
-    until inside the env's arena square; if none lands inside, ``r_min`` toward the arena centre.
-    Launch with ``dim=num_envs``.
-
-    Args:
-        root_tf: trunk pose. Shape: (num_envs,)
-        mask: envs that get a new target. Shape: (num_envs,), int32
-        seed: random seed.
-        r_min, r_max: distance range [m].
-        uturn_prob: probability that the first draw is a U-turn (0: every draw uniform, and the
-            random stream is the one without the option).
-        uturn_spread: half width of the U-turn's direction window [rad].
-        arena: (centre x, centre y, half side) [m]. Shape: (num_envs,)
-        sample_count: in/out targets drawn per env (the draw counter). Shape: (num_envs,), int32
-        target: out, planar target (world) [m]. Shape: (num_envs, 2)
-    """
-    i = wp.tid()
-    if mask[i] == 0:
-        return
-    state = wp.rand_init(seed, i)
-    state = wp.rand_init(wp.randi(state), sample_count[i])
-    sample_count[i] = sample_count[i] + 1
-    p = wp.transform_get_translation(root_tf[i])
-    box = arena[i]
-    found = int(0)
-    tx = float(0.0)
-    ty = float(0.0)
-    uturn = int(0)
-    if uturn_prob > 0.0:
-        if wp.randf(state) < uturn_prob:
-            uturn = 1
-    for attempt in range(8):
-        ang = 2.0 * wp.pi * wp.randf(state)
-        if attempt == 0 and uturn == 1:
-            ang = quat_yaw(wp.transform_get_rotation(root_tf[i])) + wp.pi + uturn_spread * (2.0 * wp.randf(state) - 1.0)
-        r = r_min + (r_max - r_min) * wp.randf(state)
-        x = p[0] + r * wp.cos(ang)
-        y = p[1] + r * wp.sin(ang)
-        if found == 0 and _inside(x, y, box):
-            tx = x
-            ty = y
-            found = 1
-    if found == 0:
-        dx = box[0] - p[0]
-        dy = box[1] - p[1]
-        d = wp.sqrt(dx * dx + dy * dy)
-        if d > 1.0e-6:
-            tx = p[0] + r_min * dx / d
-            ty = p[1] + r_min * dy / d
-        else:
-            tx = p[0] + r_min
-            ty = p[1]
-    target[i, 0] = tx
-    target[i, 1] = ty
-
-
 @wp.kernel
 def plan_respawn_kernel(
     mask: wp.array(dtype=wp.int32),
@@ -418,30 +287,6 @@ def plan_respawn_kernel(
     reset_yaw[i] = s[3]
     ground_z[i] = s[2]
     arena[i] = wp.vec3(s[0], s[1], UNBOUNDED)
-
-
-@wp.kernel
-def plan_target_kernel(
-    mask: wp.array(dtype=wp.int32),
-    targets_reached: wp.array(dtype=wp.int32),
-    plan: wp.array3d(dtype=float),
-    target: wp.array2d(dtype=float),
-):
-    """Evaluation counterpart of :data:`target_kernel`: the next planned target,
-    ``plan[i, min(targets_reached[i], K - 1)]``, where ``mask != 0``. Launch with ``dim=num_envs``.
-
-    Args:
-        mask: envs that get a new target. Shape: (num_envs,), int32
-        targets_reached: targets reached so far in the episode. Shape: (num_envs,), int32
-        plan: planned targets (world xy) [m]. Shape: (num_envs, K, 2)
-        target: out, planar target [m]. Shape: (num_envs, 2)
-    """
-    i = wp.tid()
-    if mask[i] == 0:
-        return
-    k = wp.min(targets_reached[i], plan.shape[1] - 1)
-    target[i, 0] = plan[i, k, 0]
-    target[i, 1] = plan[i, k, 1]
 
 
 # ----------------------------------------------------------------------------------------------

@@ -44,12 +44,12 @@ from tensordict import TensorDict
 
 from kresl_warp.config import NUM_JOINTS, gait, to_dict
 from kresl_warp.envs import episode as ep
+from kresl_warp.kernels import targets as tg
 from kresl_warp.envs.config import ResidualEnvConfig
 from kresl_warp.envs.observation import OBS_DIM, observation_kernel
-from kresl_warp.kernels import command as cmd_k
-from kresl_warp.kernels import gait as gait_k
 from kresl_warp.kernels.lpf import lpf_reset
 from kresl_warp.kernels.reward import NUM_TERMS, reward_kernel, reward_params
+from kresl_warp.pipeline import Pipeline
 
 
 def make_terrain_for(cfg: ResidualEnvConfig):
@@ -99,43 +99,38 @@ class ResidualEnv(VecEnv):
         with self._on_stream():
             self.world = World(cfg.sim, cfg.pd, cfg.push, terrain=terrain)
             self._allocate()
-            self.world.control_hooks.append(self._control_hook)
+            self.world.control_hooks.append(self.pipe.act)
             self._capture()
             self.reset()
+
+    # the command/gait state (the pipeline's), for readers of the env
+    command = property(lambda self: self.cg.command)
+    """``(vx, vy, yaw_rate)`` in the heading frame. Shape: (num_envs, 3)."""
+    target = property(lambda self: self.cg.target)
+    """Planar target (world) [m]. Shape: (num_envs, 2)."""
+    phase_norm = property(lambda self: self.cg.phase_norm)
+    """Normalised leg phases (kernel input). Shape: (num_envs, 4)."""
 
     # ------------------------------------------------------------------ setup
     def _allocate(self) -> None:
         cfg, n, d = self.env_cfg, self.num_envs, self.wp_device
         z = wp.zeros
-        # action path
-        self.actions = z((n, NUM_JOINTS), dtype=float, device=d)
+        # the pipeline (command generator, gait, kernel feet from the torch prior, residual + LPF,
+        # IK); targets are drawn by reset
+        self.pipe = pipe = Pipeline(
+            self.world, gait(cfg.gait, t_stance=cfg.t_stance), None, seed=cfg.seed + 2,
+            target_range=cfg.target_distance, command=cfg.command, draw_targets=False, step_height=cfg.step_height,
+            ride_height=cfg.ride_height, action_scale=cfg.action_scale, action_clip=cfg.action_clip,
+            lpf_alpha=cfg.lpf.alpha)
+        self.cg = pipe.cg
+        self.actions = pipe.actions
         """Policy actions of this step. Shape: (num_envs, 12)."""
-        self.prior_feet = z((n, NUM_JOINTS), dtype=float, device=d)
+        self.prior_feet = pipe.kernel_feet
         """The kernel's foot targets [m], trunk frame. Shape: (num_envs, 12)."""
-        self.r_lpf = z((n, NUM_JOINTS), dtype=float, device=d)
+        self.r_lpf = pipe.r_lpf
         """Filtered residual [m]. Shape: (num_envs, 12)."""
-        self.feet = z((n, NUM_JOINTS), dtype=float, device=d)
+        self.feet = pipe.feet
         """Final foot targets [m] (kernel + residual). Shape: (num_envs, 12)."""
-        self.unreachable = z((n, 4), dtype=wp.int32, device=d)
-        # gait and command
-        g = gait(cfg.gait, t_stance=cfg.t_stance)
-        self.theta, self.t_stance, self.r_swing = gait_k.gait_arrays(g, n, d)
-        self.gait_t = z(n, dtype=float, device=d)
-        self.phase = z((n, 4), dtype=float, device=d)
-        self.phase_norm = z((n, 4), dtype=float, device=d)
-        """Normalised leg phases (kernel input). Shape: (num_envs, 4)."""
-        self.swing = z((n, 4), dtype=wp.int32, device=d)
-        self.command = z((n, 3), dtype=float, device=d)
-        """``(vx, vy, yaw_rate)`` in the heading frame. Shape: (num_envs, 3)."""
-        self.cmd_params = cmd_k.command_params(cfg.command, control_dt=cfg.sim.control_dt)
-        self.cmd_phase = z(n, dtype=wp.int32, device=d)
-        self.cmd_line = z((n, cmd_k.LINE_WIDTH), dtype=float, device=d)
-        """The line being walked: start x, y, target x, y, valid. Shape: (num_envs, 5)."""
-        self.cmd_distance = z(n, dtype=float, device=d)
-        self.cmd_reached = z(n, dtype=wp.int32, device=d)
-        self.target = z((n, 2), dtype=float, device=d)
-        """Planar target (world) [m]. Shape: (num_envs, 2)."""
-        self.target_count = z(n, dtype=wp.int32, device=d)
         # episodes
         plan = ep.SpawnPlan.for_terrain(self.terrain, cfg.target_margin)
         self.spawn_plan = plan
@@ -154,7 +149,6 @@ class ResidualEnv(VecEnv):
         """Targets reached in the current episode. Shape: (num_envs,), int32."""
         self.contact_run = z(n, dtype=wp.int32, device=d)
         self.ground_z = z(n, dtype=float, device=d)
-        self.arena = z(n, dtype=wp.vec3, device=d)
         self.distance = z(n, dtype=float, device=d)
         """Planar distance to the target after the step [m]. Shape: (num_envs,)."""
         self.reached = z(n, dtype=wp.int32, device=d)
@@ -180,17 +174,17 @@ class ResidualEnv(VecEnv):
         t = wp.to_torch
         self._actions_t = t(self.actions)
         self._prior_feet_t = t(self.prior_feet)
-        cmd = t(self.command)
+        cmd = t(self.cg.command)
         self._v_cmd_t, self._yaw_cmd_t = cmd[:, 0:2], cmd[:, 2]
-        self._phase_t = t(self.phase_norm)
+        self._phase_t = t(self.cg.phase_norm)
         self._obs_t = t(self.obs)
         self._reward_t = t(self.reward)
         self._done_t = t(self.done)
         self._timeout_t = t(self.timeout)
         self._stats_t = t(self.stats)
         self._episode_step_t = t(self.episode_step)
-        self._step_h_t = torch.full((n,), float(cfg.step_height), device=self.device)
-        self._ride_h_t = torch.full((n,), float(cfg.ride_height), device=self.device)
+        self._step_h_t = t(pipe.step_height)
+        self._ride_h_t = t(pipe.ride_height)
 
     def _setup_streams(self) -> None:
         self._torch_stream = None
@@ -247,20 +241,12 @@ class ResidualEnv(VecEnv):
         self._post()
 
     # ------------------------------------------------------------------ launches
-    def _control_hook(self) -> None:
-        c = self.env_cfg
-        wp.launch(
-            ep.residual_feet_kernel, dim=(self.num_envs, 4),
-            inputs=[self.actions, float(c.action_scale), float(c.action_clip), float(c.lpf.alpha), self.prior_feet],
-            outputs=[self.r_lpf, self.feet, self.world.q_target, self.unreachable], device=self.wp_device,
-        )
-
     def _post_launches(self) -> None:
         w, c, n, d = self.world, self.env_cfg, self.num_envs, self.wp_device
         f = c.fall
         wp.launch(
             ep.termination_kernel, dim=n,
-            inputs=[w.root_tf, w.joint_pos, w.body_contact, w.blown_up, self.target, float(c.command.d_min),
+            inputs=[w.root_tf, w.joint_pos, w.body_contact, w.blown_up, self.cg.target, float(c.command.d_min),
                     float(f.min_height), float(math.cos(math.radians(f.max_tilt_deg))), int(f.contact_steps),
                     int(self.max_episode_length)],
             outputs=[self.contact_run, self.episode_step, self.distance, self.reached, self.fall, self.timeout,
@@ -269,7 +255,7 @@ class ResidualEnv(VecEnv):
         )
         wp.launch(
             reward_kernel, dim=n,
-            inputs=[w.root_tf, w.root_vel, self.command, self.distance, self.fall, self.reached, self.reward_params],
+            inputs=[w.root_tf, w.root_vel, self.cg.command, self.distance, self.fall, self.reached, self.reward_params],
             outputs=[self.terms, self.reward], device=d,
         )
         wp.launch(
@@ -281,8 +267,9 @@ class ResidualEnv(VecEnv):
 
     def _start_episodes(self, mask: wp.array, need_target: wp.array) -> None:
         """Reset envs where ``mask`` (new start, world reset, command/gait/filter/counters), draw
-        targets where ``need_target``, then advance command and gait and build the observation."""
-        w, c, n, d = self.world, self.env_cfg, self.num_envs, self.wp_device
+        targets where ``need_target``, then run the command generator and the gait (the
+        pipeline's first two boxes, for the next step) and build the observation."""
+        w, c, n, d, cg = self.world, self.env_cfg, self.num_envs, self.wp_device, self.cg
         wp.launch(ep.clear_episode_kernel, dim=n, inputs=[mask],
                   outputs=[self.episode_step, self.targets_reached, self.contact_run], device=d)
         if self.plan is None:
@@ -290,39 +277,23 @@ class ResidualEnv(VecEnv):
                 ep.respawn_kernel, dim=n,
                 inputs=[mask, int(c.seed) + 1, self._spawn_points, self._pool_a, self._pool_b,
                         float(self.spawn_plan.frac_a), float(self.spawn_plan.arena_half), float(c.sim.init_height)],
-                outputs=[self.episode_index, w.reset_pos, w.reset_yaw, self.ground_z, self.arena], device=d,
+                outputs=[self.episode_index, w.reset_pos, w.reset_yaw, self.ground_z, cg.arena], device=d,
             )
         else:
             wp.launch(ep.plan_respawn_kernel, dim=n, inputs=[mask, self._plan_starts, float(c.sim.init_height)],
-                      outputs=[self.episode_index, w.reset_pos, w.reset_yaw, self.ground_z, self.arena], device=d)
+                      outputs=[self.episode_index, w.reset_pos, w.reset_yaw, self.ground_z, cg.arena], device=d)
         w.reset(mask)
-        wp.launch(cmd_k.command_reset, dim=n, inputs=[mask], outputs=[self.command, self.cmd_phase, self.cmd_line], device=d)
-        wp.launch(gait_k.gait_reset, dim=n, inputs=[self.gait_t, mask, 0.0], device=d)
+        cg.reset(mask)
         wp.launch(lpf_reset, dim=(n, NUM_JOINTS), inputs=[mask, self.r_lpf, 0.0], device=d)
-        lo, hi = c.target_distance
         if self.plan is None:
-            wp.launch(
-                ep.target_kernel, dim=n,
-                inputs=[w.root_tf, need_target, int(c.seed) + 2, float(lo), float(hi), float(c.target_uturn_prob),
-                        float(c.target_uturn_spread), self.arena],
-                outputs=[self.target_count, self.target], device=d,
-            )
+            cg.new_targets(need_target, c.target_uturn_prob, c.target_uturn_spread)
         else:
-            wp.launch(ep.plan_target_kernel, dim=n, inputs=[need_target, self.targets_reached, self._plan_targets],
-                      outputs=[self.target], device=d)
-        wp.launch(
-            cmd_k.command_step, dim=n, inputs=[w.root_tf, w.root_tf, self.target, self.cmd_params],
-            outputs=[self.command, self.cmd_phase, self.cmd_line, self.cmd_distance, self.cmd_reached], device=d,
-        )
-        wp.launch(gait_k.gait_advance, dim=n, inputs=[self.gait_t, self.t_stance, self.r_swing, c.sim.control_dt],
-                  device=d)
-        wp.launch(
-            gait_k.gait_phase, dim=(n, 4), inputs=[self.gait_t, self.theta, self.t_stance, self.r_swing],
-            outputs=[self.phase, self.phase_norm, self.swing], device=d,
-        )
+            wp.launch(tg.plan_target_kernel, dim=n, inputs=[need_target, self.targets_reached, self._plan_targets],
+                      outputs=[cg.target], device=d)
+        cg.launch()
         wp.launch(
             observation_kernel, dim=n,
-            inputs=[w.root_tf, w.root_vel, self.command, w.joint_pos, w.joint_vel, w.foot_contact, mask, self.r_lpf],
+            inputs=[w.root_tf, w.root_vel, cg.command, w.joint_pos, w.joint_vel, w.foot_contact, mask, self.r_lpf],
             outputs=[self.obs], device=d,
         )
 
@@ -331,7 +302,7 @@ class ResidualEnv(VecEnv):
         """Start a new episode in every env (reproducible from ``cfg.seed``) and zero the
         statistics. Returns the first observation."""
         with self._on_stream():
-            for a in (self.episode_index, self.target_count, self.stats, self.done, self.reward, self.timeout,
+            for a in (self.episode_index, self.cg.sample_count, self.stats, self.done, self.reward, self.timeout,
                       self.fall, self.reached, self.terms):
                 a.zero_()
             self._start_episodes(self._ones, self._ones)

@@ -20,6 +20,7 @@ import warp as wp
 
 from kresl_warp.config import PushConfig, SimConfig
 from kresl_warp.envs import episode as ep
+from kresl_warp.kernels import targets as tg
 from kresl_warp.envs.config import ResidualEnvConfig
 from kresl_warp.kernels.reward import NUM_TERMS, reward_kernel, reward_params
 from kresl_warp.sim import LaunchGraph
@@ -138,7 +139,7 @@ class MPCRunner:
                           self._reward_params],
                   outputs=[self.terms, self.reward], device=d)
         wp.launch(_count_kernel, dim=n, inputs=[self.reached], outputs=[self.count], device=d)
-        wp.launch(ep.plan_target_kernel, dim=n, inputs=[self.reached, self.count, self._plan],
+        wp.launch(tg.plan_target_kernel, dim=n, inputs=[self.reached, self.count, self._plan],
                   outputs=[self.target], device=d)
 
     def close(self) -> None:

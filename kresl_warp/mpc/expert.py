@@ -26,17 +26,13 @@ import os
 import numpy as np
 import warp as wp
 
-from kresl_warp.config import CommandConfig
+from kresl_warp.config import RIDE_HEIGHT, STEP_HEIGHT, T_STANCE, TARGET_DISTANCE, CommandConfig
 from kresl_warp.config import gait as gait_params
-from kresl_warp.kernels.command import TARGET_DISTANCE
-from kresl_warp.locomotion import CommandGait
+from kresl_warp.pipeline import CommandGait
 from kresl_warp.mpc import swing as sw
 from kresl_warp.mpc.convex_mpc import stance_forces
 from kresl_warp.mpc.rigid_body import a1_rigid_body
 from kresl_warp.sim import LaunchGraph
-
-DEFAULT_STEP_HEIGHT = 0.10
-DEFAULT_RIDE_HEIGHT = 0.24
 
 
 def solve_pack(pack: np.ndarray) -> np.ndarray:
@@ -99,7 +95,7 @@ class MPCExpert:
     """Convex-MPC locomotion for every env of a :class:`~kresl_warp.sim.World`.
 
     Attributes (device arrays, leading dim num_envs): ``cg`` the
-    :class:`~kresl_warp.locomotion.CommandGait` (command, target, phases, swing),
+    :class:`~kresl_warp.pipeline.CommandGait` (command, target, phases, swing),
     ``step_height``, ``ride_height``, ``labels`` (kernel labels after the step, (N, 12)) and
     ``pack`` (the QP inputs, see :mod:`kresl_warp.mpc.swing`).
     """
@@ -108,7 +104,7 @@ class MPCExpert:
         self,
         world,
         gait: str = "trot",
-        t_stance: float | None = 0.2,
+        t_stance: float | None = T_STANCE,
         r_swing: float | None = None,
         workers: int = 0,
         seed: int = 0,
@@ -119,8 +115,8 @@ class MPCExpert:
         self.world = world
         self.gait = gait_params(gait, t_stance=t_stance, r_swing=r_swing)
         self.cg = CommandGait(world, self.gait, seed, target_range, command)
-        self.step_height = wp.full(n, DEFAULT_STEP_HEIGHT, dtype=float, device=d)
-        self.ride_height = wp.full(n, DEFAULT_RIDE_HEIGHT, dtype=float, device=d)
+        self.step_height = wp.full(n, STEP_HEIGHT, dtype=float, device=d)
+        self.ride_height = wp.full(n, RIDE_HEIGHT, dtype=float, device=d)
         self.forces = wp.zeros((n, 4), dtype=wp.vec3, device=d)
         self.prev_swing = wp.zeros((n, 4), dtype=wp.int32, device=d)
         self.liftoff = wp.zeros((n, 4), dtype=wp.vec3, device=d)
