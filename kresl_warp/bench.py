@@ -127,7 +127,7 @@ def _time_replays(graph_or_fn, seconds: float, device) -> tuple[int, float]:
 
 def run_bench(device: str, num_envs: int, seconds: float = 5.0, terrain=None, progress=None) -> BenchResult:
     """Measure bare physics and full control-step throughput on ``device`` with ``num_envs`` envs."""
-    from kresl_warp.sim import World
+    from kresl_warp.sim import LaunchGraph, World
 
     wp.config.log_level = wp.LOG_WARNING
     dev = wp.get_device(device)
@@ -150,7 +150,7 @@ def run_bench(device: str, num_envs: int, seconds: float = 5.0, terrain=None, pr
         world.step()
     if progress:
         progress("full control step")
-    replays, el = _time_replays(world._graph, seconds, dev)
+    replays, el = _time_replays(world.graph, seconds, dev)
     env_steps = replays * num_envs / el
     control_phys = env_steps * world.substeps
 
@@ -158,10 +158,9 @@ def run_bench(device: str, num_envs: int, seconds: float = 5.0, terrain=None, pr
     if progress:
         progress("bare physics")
     if dev.is_cuda or world.cfg.use_graph:
-        world.physics_step()  # warm
-        with wp.ScopedCapture(device=dev, force_module_load=False) as cap:
-            world.physics_step()
-        bare = cap.graph
+        physics = LaunchGraph(world.physics_step, dev)
+        physics()  # warm (one plain run), then capture
+        bare = physics.graph()
     else:
         bare = world.physics_step
     replays_b, el_b = _time_replays(bare, seconds, dev)

@@ -274,9 +274,7 @@ class World:
         self._allocate(stand)
         self.control_hooks: list[Callable[[], None]] = []
         """Per-control-step launches run before the substeps (controllers); see :meth:`step`."""
-        self._graph = None
-        self._graph_key = None
-        self._warm = False
+        self._step_graph = LaunchGraph(self._control_step, self.device, cfg.use_graph, save=self._save_step_state)
         self.steps = 0
 
     # ------------------------------------------------------------------ layout
@@ -455,16 +453,20 @@ class World:
         self._physics()
         self._post()
 
+    def _graph_key(self) -> tuple:
+        """What the captured control step depends on besides its arrays: the hooks and pushes."""
+        return tuple(id(h) for h in self.control_hooks), self.push_cfg.enabled
+
     def step(self) -> None:
-        """Advance one control step (``substeps`` physics steps). Replays the captured graph."""
-        if not self.cfg.use_graph:
-            self._control_step()
-        else:
-            key = (tuple(id(h) for h in self.control_hooks), self.push_cfg.enabled)
-            if self._graph is None or self._graph_key != key:
-                self.capture()
-            wp.capture_launch(self._graph)
+        """Advance one control step (``substeps`` physics steps). Replays the captured graph
+        (captured again when the hooks or the push switch changed)."""
+        self._step_graph(self._graph_key())
         self.steps += 1
+
+    @property
+    def graph(self):
+        """The captured control step of the current hooks (``None`` before :meth:`capture`)."""
+        return self._step_graph.graph(self._graph_key())
 
     def physics_step(self) -> None:
         """Bare physics: ``substeps`` solver steps with the current ``joint_f`` (benchmarks)."""
@@ -478,16 +480,20 @@ class World:
     def capture(self) -> None:
         """Capture the control step as one graph. The first plain step compiles the kernels and
         sizes MuJoCo-Warp's lazy buffers; the state is restored afterwards."""
+        self._step_graph.capture(self._graph_key())
+
+    def _save_step_state(self) -> Callable[[], None]:
+        """Snapshot what a control step changes besides scratch (state, PD targets, pushes);
+        returns the function that restores it."""
         saved = (self.model.state(), wp.clone(self.q_target), wp.clone(self.push_remaining))
         saved[0].assign(self.state_0)
-        self._control_step()
-        self.state_0.assign(saved[0])
-        wp.copy(self.q_target, saved[1])
-        wp.copy(self.push_remaining, saved[2])
-        with wp.ScopedCapture(device=self.device, force_module_load=False) as cap:
-            self._control_step()
-        self._graph = cap.graph
-        self._graph_key = (tuple(id(h) for h in self.control_hooks), self.push_cfg.enabled)
+
+        def restore() -> None:
+            self.state_0.assign(saved[0])
+            wp.copy(self.q_target, saved[1])
+            wp.copy(self.push_remaining, saved[2])
+
+        return restore
 
     # ------------------------------------------------------------------ resets and pushes
     def _reset_launch(self, mask) -> None:
@@ -592,33 +598,60 @@ class World:
 
 
 class LaunchGraph:
-    """Replays a function that only launches kernels as one captured graph (CUDA graph on GPU,
-    Warp's CPU capture on CPU): a control step's small kernels outside the World's own graph
-    (the MPC's QP packing, the evaluation's termination and reward) then cost one replay instead
-    of a Python launch each.
+    """The one capture primitive: replays a function that only launches kernels as one captured
+    graph (CUDA graph on GPU, Warp's CPU capture on CPU). The World's control step, the residual
+    env's post step, the MPC's QP packing and the evaluation's scoring all run through it.
 
-    The first call with a ``key`` runs ``fn`` plainly (compiling its kernels, with its effect) and
-    captures it for that key (capturing executes nothing); later calls replay. ``fn`` must not read
-    from the host, allocate, or launch anything but kernels on fixed arrays; ``key`` tells apart
-    variants of ``fn`` (e.g. a Python flag it branches on). ``use_graph=False`` always runs ``fn``.
+    ``fn`` must not read from the host, allocate, or launch anything but kernels on fixed arrays;
+    ``key`` tells apart variants of ``fn`` (e.g. a Python flag it branches on). The first call
+    with a ``key`` compiles and captures; later calls replay. Compiling needs one plain run:
+
+    * without ``save`` that run is the call's own (with its effect) and the capture, which
+      executes nothing, follows;
+    * with ``save`` (a function that snapshots the state ``fn`` writes and returns a function
+      restoring it) the plain run is undone, then ``fn`` is captured and the graph replayed once,
+      so every call's effect comes from a replay (:meth:`capture` does the first two alone).
+
+    ``use_graph=False`` always runs ``fn`` plainly.
     """
 
-    def __init__(self, fn: Callable[[], None], device, use_graph: bool = True):
+    def __init__(self, fn: Callable[[], None], device, use_graph: bool = True,
+                 save: Callable[[], Callable[[], None]] | None = None):
         self.fn = fn
         self.device = device
         self.use_graph = bool(use_graph)
+        self.save = save
         self._graphs: dict = {}
 
-    def __call__(self, key=None) -> None:
-        graph = self._graphs.get(key)
-        if graph is not None:
-            wp.capture_launch(graph)
-            return
+    def graph(self, key=None):
+        """The captured graph of ``key`` (``None`` before its first capture)."""
+        return self._graphs.get(key)
+
+    def capture(self, key=None) -> None:
+        """Compile ``fn`` by a plain run undone through ``save``, then capture it for ``key``."""
+        restore = self.save()
         self.fn()
-        if self.use_graph:
-            with wp.ScopedCapture(device=self.device, force_module_load=False) as cap:
+        restore()
+        self._capture(key)
+
+    def _capture(self, key) -> None:
+        with wp.ScopedCapture(device=self.device, force_module_load=False) as cap:
+            self.fn()
+        self._graphs[key] = cap.graph
+
+    def __call__(self, key=None) -> None:
+        if not self.use_graph:
+            self.fn()
+            return
+        graph = self._graphs.get(key)
+        if graph is None:
+            if self.save is None:
                 self.fn()
-            self._graphs[key] = cap.graph
+                self._capture(key)
+                return
+            self.capture(key)
+            graph = self._graphs[key]
+        wp.capture_launch(graph)
 
 
 def _view(base: wp.array, dtype, shape: tuple, strides: tuple, offset_bytes: int) -> wp.array:

@@ -291,7 +291,7 @@ def test_env_is_captured_and_spec_sized(env):
     assert env.num_actions == 12 and env.num_obs == 54
     assert env.max_episode_length == 12000  # 60 s at 200 Hz
     assert env.env_cfg.push.enabled and env.world.push_enabled.numpy().all()
-    assert env.world._graph is not None and (None in env._post._graphs) == env.world.cfg.use_graph
+    assert env.world.graph is not None and (env._post.graph() is not None) == env.world.cfg.use_graph
 
 
 def test_first_observation(env):
