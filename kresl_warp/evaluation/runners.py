@@ -34,6 +34,16 @@ def sim_config(num_envs: int, device: str, seed: int) -> SimConfig:
     return SimConfig(num_envs=num_envs, device=device, seed=seed)
 
 
+def eval_config(num_envs: int, device: str, seed: int, *, terrain: str = "flat", episode_s: float = 120.0,
+                substep_stride: int = 1) -> ResidualEnvConfig:
+    """The one configuration of an evaluation world, for every controller: the world
+    (:func:`sim_config`), pushes off unless the sweep starts them, and the residual env's
+    command generator, fall test and reward, which the MPC runner scores with too."""
+    return ResidualEnvConfig(sim=sim_config(num_envs, device, seed),
+                             push=PushConfig(enabled=False, substep_stride=substep_stride),
+                             terrain=terrain, episode_s=episode_s, seed=seed)
+
+
 class ResidualRunner:
     """Kernel (``policy=None``: zero residual) or kernel + residual agent, in a
     :class:`~kresl_warp.envs.ResidualEnv` in plan mode (pushes off unless the sweep asks)."""
@@ -47,9 +57,7 @@ class ResidualRunner:
         from kresl_warp.envs.residual import ResidualEnv
 
         n = plan.num_episodes
-        cfg = ResidualEnvConfig(sim=sim_config(n, device, seed),
-                                push=PushConfig(enabled=False, substep_stride=substep_stride),
-                                terrain=terrain_name, episode_s=episode_s, seed=seed)
+        cfg = eval_config(n, device, seed, terrain=terrain_name, episode_s=episode_s, substep_stride=substep_stride)
         self.env = ResidualEnv(cfg, prior, terrain=terrain, plan=plan.arrays())
         self.world = self.env.world
         self.policy = policy
@@ -86,10 +94,10 @@ class MPCRunner:
         from kresl_warp.sim import World
 
         n = plan.num_episodes
-        cfg = ResidualEnvConfig()
-        self.world = w = World(sim_config(n, device, seed), push=PushConfig(substep_stride=substep_stride),
-                               terrain=terrain)
-        self.expert = MPCExpert(w, workers=workers, seed=seed, command=cfg.command)
+        cfg = eval_config(n, device, seed, substep_stride=substep_stride)
+        self.world = w = World(cfg.sim, push=cfg.push, terrain=terrain)
+        self.expert = MPCExpert(w, gait=cfg.gait, t_stance=cfg.t_stance, workers=workers, seed=seed,
+                                command=cfg.command)
         starts, targets = plan.arrays()
         pos = np.column_stack([starts[:, :2], starts[:, 2] + w.cfg.init_height])
         w.set_start(pos, starts[:, 3])
