@@ -250,7 +250,7 @@ def test_eval_jobs_match_one_process(tmp_path, monkeypatch):
     a = json.loads((serial / "eval.json").read_text())
     # as if an earlier --jobs run had been cut off: a finished kernel part with the same command and
     # weights (kept, so its marked reward comes through), and an mpc part of another command (rerun)
-    from kresl_warp.cli.evaluate import part_dir, unit_command, unit_stamp
+    from kresl_warp.evaluation.jobs import part_dir, unit_command, unit_stamp
     from kresl_warp.pretrained import agent_path, kernel_path
 
     args = dict(push_stride=5, episodes=2, attempts=1, time_per_target=0.5, kernel=kernel_path("base"),
@@ -297,7 +297,7 @@ def test_eval_jobs_match_one_process(tmp_path, monkeypatch):
 def test_mpc_shards_merge_into_the_one_process_run(tmp_path, monkeypatch):
     """An MPC course run split into episode shards (``--jobs`` on a machine with one QP core per
     run) gives the episodes, summary and per-episode paths of the same run in one process."""
-    import kresl_warp.cli.evaluate as ev
+    import kresl_warp.evaluation.jobs as ev
 
     monkeypatch.chdir(ROOT)
     monkeypatch.setattr(ev, "MIN_SHARD_EPISODES", 1)
@@ -328,7 +328,7 @@ def test_mpc_shards_merge_into_the_one_process_run(tmp_path, monkeypatch):
 
 
 def test_shard_units_split_only_single_core_mpc_runs():
-    from kresl_warp.cli.evaluate import shard_units
+    from kresl_warp.evaluation.jobs import shard_units
 
     units = [("pushes", "mpc"), ("stairs", "mpc"), ("stairs", "kernel"), ("seesaw", "mpc")]
     share = {("pushes", "mpc"): 1, ("stairs", "mpc"): 1, ("stairs", "kernel"): 0, ("seesaw", "mpc"): 4}
@@ -354,7 +354,7 @@ def test_progress_file_reports_every_bar_finished(tmp_path, monkeypatch):
 def test_default_jobs_one_process_per_core_on_cpu(monkeypatch):
     """Without --jobs, the CPU runs one world per core (at most 8); CUDA and --video stay in one
     process."""
-    import kresl_warp.cli.evaluate as ev
+    import kresl_warp.evaluation.jobs as ev
 
     monkeypatch.setattr(ev.os, "cpu_count", lambda: 2)
     assert ev.default_jobs("cpu", video=False) == 2
@@ -369,7 +369,7 @@ def test_default_jobs_one_process_per_core_on_cpu(monkeypatch):
 def test_jobs_give_mpc_parts_enough_qp_workers():
     """Every MPC part gets workers for its QPs in chunks of at least four, capped at --workers; the
     other parts, and --workers 0, get none (QPs in the process)."""
-    from kresl_warp.cli.evaluate import mpc_workers
+    from kresl_warp.evaluation.jobs import mpc_workers
 
     units = [("stairs", "mpc"), ("stairs", "kernel"), ("pushes", "mpc"), ("pushes", "kernel+agent")]
     args = dict(episodes=16, attempts=10)
@@ -384,7 +384,7 @@ def test_jobs_give_mpc_parts_enough_qp_workers():
 
 
 def test_units_are_the_worlds_of_a_run():
-    from kresl_warp.cli.evaluate import eval_units
+    from kresl_warp.evaluation.jobs import eval_units
 
     ctrls = ["mpc", "kernel", "kernel+agent"]
     assert eval_units(["stairs", "flat"], ctrls, True, together=True) == [
