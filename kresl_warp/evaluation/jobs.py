@@ -4,7 +4,7 @@ its own ``kresl eval`` process, ``jobs`` at a time, and the parts merged back in
 A unit is a (terrains or ``"pushes"``, controllers) pair of :func:`eval_units`, or an episode
 shard ``(terrains, "mpc", "first:stop")`` of one (:func:`shard_units`); :func:`run_parallel`
 runs them into :func:`part_dir` folders and merges what they wrote
-(:func:`kresl_warp.evaluation.protocol.merge_parts`).
+(:func:`kresl_warp.evaluation.merge.merge_parts`).
 """
 
 from __future__ import annotations
@@ -135,7 +135,7 @@ def mpc_workers(units: list[tuple[str, str]], workers: int, args: dict) -> dict[
     task holds at least :data:`QPS_PER_TASK` of an MPC unit's QPs, at most ``workers`` per unit; the
     non-MPC units get none. Together the MPC units may ask for more workers than ``workers``: the OS
     shares the cores, and the cores of a unit that finished go to those still running."""
-    from kresl_warp.evaluation.protocol import PUSH_FORCES
+    from kresl_warp.evaluation.plan import PUSH_FORCES
 
     envs = {u: (0 if "mpc" not in u[1].split(",") else args["attempts"] * len(PUSH_FORCES) if u[0] == "pushes"
                 else args["episodes"] * len(u[0].split(","))) for u in units}
@@ -155,7 +155,7 @@ def run_parallel(units: list[tuple], share: dict, out: Path, jobs: int, args: di
     import shutil
     import subprocess
 
-    from kresl_warp.evaluation import protocol as pr
+    from kresl_warp.evaluation import merge
 
     parts = out / ".parts"
     # one torch thread per part: the parts already fill the cores, and torch's default of one thread
@@ -171,7 +171,7 @@ def run_parallel(units: list[tuple], share: dict, out: Path, jobs: int, args: di
     def read_part(unit: tuple, d: Path) -> None:
         done[unit] = json.loads((d / "eval.json").read_text())
         for npz in d.glob("trajectories_*.npz"):
-            done[unit].setdefault("trajectories", {})[npz.stem[len("trajectories_"):]] = pr.load_trajectories(npz)
+            done[unit].setdefault("trajectories", {})[npz.stem[len("trajectories_"):]] = merge.load_trajectories(npz)
 
     def fraction(d: Path) -> float:
         """How far a running part is: its progress bars (``--progress-file``) summed."""
@@ -230,8 +230,8 @@ def run_parallel(units: list[tuple], share: dict, out: Path, jobs: int, args: di
                 p.wait()
             bar.stop()
             raise
-    results, sweep = pr.merge_parts([done[u] for u in units])
+    results, sweep = merge.merge_parts([done[u] for u in units])
     for r in results:
-        pr.save_trajectories(r, out / f"trajectories_{r['terrain']}.npz")
+        merge.save_trajectories(r, out / f"trajectories_{r['terrain']}.npz")
     shutil.rmtree(parts, ignore_errors=True)
     return results, sweep

@@ -25,6 +25,16 @@ return leg is a U-turn plus the crossing) and 25 s for the 8 m sinusoid; 40 s is
 of those (tests/test_eval.py checks every plan target against it)."""
 
 
+EVAL_TERRAINS = ("tabletop", "seesaw", "sinusoidal", "stairs", "flat")
+"""Terrains of ``kresl eval --terrain all`` (the paper's four courses, then flat ground)."""
+
+PUSH_FORCES = tuple(range(250, 901, 50))
+"""Push magnitudes of the sweep [N]."""
+
+TRAJ_EVERY = 20
+"""Control steps between recorded trajectory points (0.1 s)."""
+
+
 @dataclass
 class EvalPlan:
     """Starts and targets of ``E`` episodes (one env each)."""
