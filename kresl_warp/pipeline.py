@@ -43,9 +43,9 @@ from kresl_warp.config import NUM_JOINTS, RIDE_HEIGHT, STEP_HEIGHT, TARGET_DISTA
 from kresl_warp.kernels import command as cmd_k
 from kresl_warp.kernels import gait as gait_k
 from kresl_warp.kernels.ik import leg_ik
-from kresl_warp.kernels.lpf import lpf_update
+from kresl_warp.kernels.lpf import lpf_reset, lpf_update
 from kresl_warp.kernels.mlp import dense_kernel, denormalise_kernel, normalise_kernel
-from kresl_warp.kernels.targets import UNBOUNDED, target_kernel
+from kresl_warp.kernels.targets import UNBOUNDED, plan_target_kernel, target_kernel
 
 _VARIANT_CODE = {"base": 0, "ind": 1, "ext": 2}
 
@@ -121,6 +121,13 @@ class CommandGait:
                   inputs=[w.root_tf, m, self.seed, self.target_range[0], self.target_range[1], float(uturn_prob),
                           float(uturn_spread), self.arena],
                   outputs=[self.sample_count, self.target], device=w.device)
+
+    def plan_targets(self, mask, count: wp.array, plan: wp.array) -> None:
+        """Evaluation: the next target of a fixed plan (num_envs, K, 2) where ``mask``, the
+        ``count``-th (held at the last) (:data:`~kresl_warp.kernels.targets.plan_target_kernel`)."""
+        w = self.world
+        wp.launch(plan_target_kernel, dim=w.num_envs, inputs=[as_mask(mask, w.device), count, plan],
+                  outputs=[self.target], device=w.device)
 
     def launch(self) -> None:
         """One control step: command generator (when chasing), gait clock and phases."""
@@ -343,6 +350,14 @@ class Pipeline:
         wp.launch(residual_feet_kernel, dim=(self.world.num_envs, 4),
                   inputs=[self.actions, self.action_scale, self.action_clip, self.lpf_alpha, self.kernel_feet],
                   outputs=[self.r_lpf, self.feet, self.world.q_target, self.unreachable], device=self.world.device)
+
+    def reset(self, mask) -> wp.array:
+        """Masked envs: gait clock, chased command and the residual filter back to zero; returns
+        the mask."""
+        m = self.cg.reset(mask)
+        wp.launch(lpf_reset, dim=(self.world.num_envs, NUM_JOINTS), inputs=[m, self.r_lpf, 0.0],
+                  device=self.world.device)
+        return m
 
     def launch(self) -> None:
         """The whole control step's boxes, in order (a World control hook, captured with the step)."""

@@ -1,13 +1,19 @@
 """The residual-learning environment: rsl-rl-lib's ``VecEnv`` over the batched world.
 
-Per 200 Hz step, for every env at once (SPEC "Residual agent"):
+Per 200 Hz step, for every env at once (SPEC "Residual agent"; the boxes of paper Fig. 1 are
+those of :mod:`kresl_warp.pipeline`, shared with the kernel controller and the MPC expert):
 
     obs_t --policy--> a_t (12)                                    torch, on the device
-    r = clip(0.05 a_t, +-0.05 m) -> LPF -> + kernel(v_cmd, yaw_cmd, phase) -> IK -> PD targets
-    5 x (PD + push + physics at 1 kHz)                             world graph (Warp)
+    kernel(v_cmd, yaw_cmd, phase)                                 torch prior -> pipeline kernel_feet
+    r = clip(0.05 a_t, +-0.05 m) -> LPF -> + kernel feet -> IK    Pipeline.act, the World's hook
+    5 x (PD + push + physics at 1 kHz)                            world graph (Warp)
     falls / time-outs / target reached -> reward -> statistics -> reset finished episodes
-    (random tile of the training mix, heading, target) -> new targets -> command generator
-    -> gait clock -> obs_t+1                                       post graph (Warp)
+    (random tile of the training mix, heading, target) -> new targets (pipeline's sampler)
+    -> command generator -> gait clock -> obs_t+1                 post graph (Warp)
+
+The command generator and the gait run at the end of a step, not at the start of the next: the
+policy observes the command it acts on. Nothing changes the state between the two, so the values
+are those a launch at the start of the step would compute.
 
 The frozen kernel is a torch module, called between the two graph replays on the same stream.
 Observations, rewards, done flags and statistics live in Warp arrays read through zero-copy torch
@@ -44,10 +50,8 @@ from tensordict import TensorDict
 
 from kresl_warp.config import NUM_JOINTS, gait, to_dict
 from kresl_warp.envs import episode as ep
-from kresl_warp.kernels import targets as tg
 from kresl_warp.envs.config import ResidualEnvConfig
 from kresl_warp.envs.observation import OBS_DIM, observation_kernel
-from kresl_warp.kernels.lpf import lpf_reset
 from kresl_warp.kernels.reward import NUM_TERMS, reward_kernel, reward_params
 from kresl_warp.pipeline import Pipeline
 
@@ -283,14 +287,12 @@ class ResidualEnv(VecEnv):
             wp.launch(ep.plan_respawn_kernel, dim=n, inputs=[mask, self._plan_starts, float(c.sim.init_height)],
                       outputs=[self.episode_index, w.reset_pos, w.reset_yaw, self.ground_z, cg.arena], device=d)
         w.reset(mask)
-        cg.reset(mask)
-        wp.launch(lpf_reset, dim=(n, NUM_JOINTS), inputs=[mask, self.r_lpf, 0.0], device=d)
+        self.pipe.reset(mask)
         if self.plan is None:
             cg.new_targets(need_target, c.target_uturn_prob, c.target_uturn_spread)
         else:
-            wp.launch(tg.plan_target_kernel, dim=n, inputs=[need_target, self.targets_reached, self._plan_targets],
-                      outputs=[cg.target], device=d)
-        cg.launch()
+            cg.plan_targets(need_target, self.targets_reached, self._plan_targets)
+        self.pipe.head()
         wp.launch(
             observation_kernel, dim=n,
             inputs=[w.root_tf, w.root_vel, cg.command, w.joint_pos, w.joint_vel, w.foot_contact, mask, self.r_lpf],

@@ -20,7 +20,6 @@ import warp as wp
 
 from kresl_warp.config import PushConfig, SimConfig
 from kresl_warp.envs import episode as ep
-from kresl_warp.kernels import targets as tg
 from kresl_warp.envs.config import ResidualEnvConfig
 from kresl_warp.kernels.reward import NUM_TERMS, reward_kernel, reward_params
 from kresl_warp.sim import LaunchGraph
@@ -147,8 +146,7 @@ class MPCRunner:
                           self._reward_params],
                   outputs=[self.terms, self.reward], device=d)
         wp.launch(_count_kernel, dim=n, inputs=[self.reached], outputs=[self.count], device=d)
-        wp.launch(tg.plan_target_kernel, dim=n, inputs=[self.reached, self.count, self._plan],
-                  outputs=[self.target], device=d)
+        self.expert.cg.plan_targets(self.reached, self.count, self._plan)
 
     def close(self) -> None:
         self.expert.close()
