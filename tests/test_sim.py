@@ -120,3 +120,28 @@ def test_launch_graph_replays_each_variant_once_per_call(device, use_graph):
         graph(key)
         x = 2 * x + 1 if key == "a" else x - 3
     np.testing.assert_array_equal(a.numpy(), x)
+
+
+@pytest.mark.parametrize("use_graph", [True, False])
+def test_launch_graph_with_save_undoes_its_warm_up(device, use_graph):
+    """With ``save`` (the World's control step), the compiling run is undone: every call, the first
+    included, changes the state exactly once; :meth:`capture` alone changes nothing."""
+    from kresl_warp.sim import LaunchGraph
+
+    a = wp.array(np.arange(4, dtype=np.float32), dtype=float, device=device)
+
+    def save():
+        kept = wp.clone(a)
+        return lambda: wp.copy(a, kept)
+
+    graph = LaunchGraph(lambda: wp.launch(_affine_kernel, dim=4, inputs=[a, 2.0, 1.0], device=device), device,
+                        use_graph, save=save)
+    graph.capture("k")
+    np.testing.assert_array_equal(a.numpy(), np.arange(4))
+    assert graph.graph("k") is not None
+    x = np.arange(4, dtype=np.float64)
+    for key in ["k", "k", "other", "other"]:
+        graph(key)
+        x = 2 * x + 1
+    np.testing.assert_array_equal(a.numpy(), x)
+    assert (graph.graph("other") is not None) == use_graph
