@@ -145,34 +145,34 @@ LINE_WIDTH = 5
 
 
 @wp.func
-def _planar_xy(a: wp.array(dtype=wp.vec3), i: int) -> wp.vec2:
+def _planar_xy(a: wp.array[wp.vec3], i: int) -> wp.vec2:
     p = a[i]
     return wp.vec2(p[0], p[1])
 
 
 @wp.func
-def _planar_xy(a: wp.array2d(dtype=float), i: int) -> wp.vec2:
+def _planar_xy(a: wp.array2d[float], i: int) -> wp.vec2:
     return wp.vec2(a[i, 0], a[i, 1])
 
 
 @wp.func
-def _planar_xy(a: wp.array(dtype=wp.transform), i: int) -> wp.vec2:
+def _planar_xy(a: wp.array[wp.transform], i: int) -> wp.vec2:
     p = wp.transform_get_translation(a[i])
     return wp.vec2(p[0], p[1])
 
 
 @wp.func
-def _base_quat(a: wp.array(dtype=wp.quat), i: int) -> wp.quat:
+def _base_quat(a: wp.array[wp.quat], i: int) -> wp.quat:
     return a[i]
 
 
 @wp.func
-def _base_quat(a: wp.array2d(dtype=float), i: int) -> wp.quat:
+def _base_quat(a: wp.array2d[float], i: int) -> wp.quat:
     return wp.quat(a[i, 0], a[i, 1], a[i, 2], a[i, 3])
 
 
 @wp.func
-def _base_quat(a: wp.array(dtype=wp.transform), i: int) -> wp.quat:
+def _base_quat(a: wp.array[wp.transform], i: int) -> wp.quat:
     return wp.transform_get_rotation(a[i])
 
 
@@ -258,13 +258,13 @@ def to_heading_frame(dx: float, dy: float, yaw: float) -> wp.vec2:
 def command_step(
     base_pos: Any,
     base_quat: Any,
-    target: wp.array2d(dtype=float),
+    target: wp.array2d[float],
     params: CommandParams,
-    command: wp.array2d(dtype=float),
-    step_phase: wp.array(dtype=wp.int32),
-    line: wp.array2d(dtype=float),
-    distance: wp.array(dtype=float),
-    reached: wp.array(dtype=wp.int32),
+    command: wp.array2d[float],
+    step_phase: wp.array[wp.int32],
+    line: wp.array2d[float],
+    distance: wp.array[float],
+    reached: wp.array[wp.int32],
 ):
     """One control step of the command generator. Launch with ``dim=num_envs`` every control step.
 
@@ -330,10 +330,10 @@ def command_step(
 
 @wp.kernel
 def command_reset(
-    mask: wp.array(dtype=wp.int32),
-    command: wp.array2d(dtype=float),
-    step_phase: wp.array(dtype=wp.int32),
-    line: wp.array2d(dtype=float),
+    mask: wp.array[wp.int32],
+    command: wp.array2d[float],
+    step_phase: wp.array[wp.int32],
+    line: wp.array2d[float],
 ):
     """Zero the command, restart the update counter (next call updates) and drop the line (the
     next call starts it at the base) where ``mask != 0``. Launch with ``dim=num_envs``.
@@ -354,9 +354,9 @@ def command_reset(
 
 
 # The three pose layouts, compiled with the module (no implicit overload build mid-capture).
-_VEC = {"base_pos": wp.array(dtype=wp.vec3), "base_quat": wp.array(dtype=wp.quat)}
-_FLT = {"base_pos": wp.array2d(dtype=float), "base_quat": wp.array2d(dtype=float)}
-_TRF = {"base_pos": wp.array(dtype=wp.transform), "base_quat": wp.array(dtype=wp.transform)}
+_VEC = {"base_pos": wp.array[wp.vec3], "base_quat": wp.array[wp.quat]}
+_FLT = {"base_pos": wp.array2d[float], "base_quat": wp.array2d[float]}
+_TRF = {"base_pos": wp.array[wp.transform], "base_quat": wp.array[wp.transform]}
 for _types in (_VEC, _FLT, _TRF):
     wp.overload(command_step, _types)
 del _types

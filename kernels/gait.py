@@ -90,13 +90,13 @@ def gait_wrap_clock(t: float, t_step: float) -> float:
 
 @wp.kernel
 def gait_phase(
-    t: wp.array(dtype=float),
-    theta: wp.array2d(dtype=float),
-    t_stance: wp.array(dtype=float),
-    r_swing: wp.array(dtype=float),
-    phase: wp.array2d(dtype=float),
-    phase_norm: wp.array2d(dtype=float),
-    swing: wp.array2d(dtype=wp.int32),
+    t: wp.array[float],
+    theta: wp.array2d[float],
+    t_stance: wp.array[float],
+    r_swing: wp.array[float],
+    phase: wp.array2d[float],
+    phase_norm: wp.array2d[float],
+    swing: wp.array2d[wp.int32],
 ):
     """Leg phases of every env at its gait clock.
 
@@ -121,9 +121,9 @@ def gait_phase(
 
 @wp.kernel
 def gait_advance(
-    t: wp.array(dtype=float),
-    t_stance: wp.array(dtype=float),
-    r_swing: wp.array(dtype=float),
+    t: wp.array[float],
+    t_stance: wp.array[float],
+    r_swing: wp.array[float],
     dt: float,
 ):
     """Advance every gait clock by ``dt``, in place, wrapped into ``[0, t_step)``.
@@ -141,7 +141,7 @@ def gait_advance(
 
 
 @wp.kernel
-def gait_reset(t: wp.array(dtype=float), mask: wp.array(dtype=wp.int32), t0: float):
+def gait_reset(t: wp.array[float], mask: wp.array[wp.int32], t0: float):
     """Set the gait clock to ``t0`` for envs with ``mask != 0``; others untouched.
 
     Launch with ``dim=num_envs``.

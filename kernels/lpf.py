@@ -23,7 +23,7 @@ def lpf_update(r: float, r_prev: float, alpha: float) -> float:
 
 
 @wp.kernel
-def lpf_step(r: wp.array2d(dtype=float), alpha: float, r_lpf: wp.array2d(dtype=float)):
+def lpf_step(r: wp.array2d[float], alpha: float, r_lpf: wp.array2d[float]):
     """Filter the residual into the state, in place. Launch with ``dim=(num_envs, 12)``.
 
     Args:
@@ -36,7 +36,7 @@ def lpf_step(r: wp.array2d(dtype=float), alpha: float, r_lpf: wp.array2d(dtype=f
 
 
 @wp.kernel
-def lpf_reset(mask: wp.array(dtype=wp.int32), r_lpf: wp.array2d(dtype=float), value: float):
+def lpf_reset(mask: wp.array[wp.int32], r_lpf: wp.array2d[float], value: float):
     """Set the filter state to ``value`` (usually 0) for envs with ``mask != 0``.
 
     Launch with ``dim=(num_envs, 12)``.

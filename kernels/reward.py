@@ -118,15 +118,15 @@ def heading_planar(v: wp.vec3, yaw: float) -> wp.vec2:
 
 @wp.kernel
 def reward_kernel(
-    root_tf: wp.array(dtype=wp.transform),
-    root_vel: wp.array(dtype=wp.spatial_vector),
-    command: wp.array2d(dtype=float),
-    distance: wp.array(dtype=float),
-    fall: wp.array(dtype=wp.int32),
-    reached: wp.array(dtype=wp.int32),
+    root_tf: wp.array[wp.transform],
+    root_vel: wp.array[wp.spatial_vector],
+    command: wp.array2d[float],
+    distance: wp.array[float],
+    fall: wp.array[wp.int32],
+    reached: wp.array[wp.int32],
     params: RewardParams,
-    terms: wp.array2d(dtype=float),
-    reward: wp.array(dtype=float),
+    terms: wp.array2d[float],
+    reward: wp.array[float],
 ):
     """Reward of one control step. Launch with ``dim=num_envs``.
 

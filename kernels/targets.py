@@ -25,16 +25,16 @@ def _inside(x: float, y: float, box: wp.vec3) -> bool:
 
 @wp.kernel
 def target_kernel(
-    root_tf: wp.array(dtype=wp.transform),
-    mask: wp.array(dtype=wp.int32),
+    root_tf: wp.array[wp.transform],
+    mask: wp.array[wp.int32],
     seed: int,
     r_min: float,
     r_max: float,
     uturn_prob: float,
     uturn_spread: float,
-    arena: wp.array(dtype=wp.vec3),
-    sample_count: wp.array(dtype=wp.int32),
-    target: wp.array2d(dtype=float),
+    arena: wp.array[wp.vec3],
+    sample_count: wp.array[wp.int32],
+    target: wp.array2d[float],
 ):
     """New planar targets where ``mask != 0``: uniform direction (or, with probability
     ``uturn_prob``, behind the trunk within ``+-uturn_spread`` of straight back: a U-turn as the
@@ -96,10 +96,10 @@ def target_kernel(
 
 @wp.kernel
 def plan_target_kernel(
-    mask: wp.array(dtype=wp.int32),
-    targets_reached: wp.array(dtype=wp.int32),
-    plan: wp.array3d(dtype=float),
-    target: wp.array2d(dtype=float),
+    mask: wp.array[wp.int32],
+    targets_reached: wp.array[wp.int32],
+    plan: wp.array3d[float],
+    target: wp.array2d[float],
 ):
     """Evaluation counterpart of :data:`target_kernel`: the next planned target,
     ``plan[i, min(targets_reached[i], K - 1)]``, where ``mask != 0``. Launch with ``dim=num_envs``.

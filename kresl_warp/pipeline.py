@@ -252,15 +252,15 @@ class KernelEvaluator:
 
 @wp.kernel
 def residual_feet_kernel(
-    actions: wp.array2d(dtype=float),
+    actions: wp.array2d[float],
     scale: float,
     clip: float,
     alpha: float,
-    prior_feet: wp.array2d(dtype=float),
-    r_lpf: wp.array2d(dtype=float),
-    feet: wp.array2d(dtype=float),
-    q_target: wp.array2d(dtype=float),
-    unreachable: wp.array2d(dtype=wp.int32),
+    prior_feet: wp.array2d[float],
+    r_lpf: wp.array2d[float],
+    feet: wp.array2d[float],
+    q_target: wp.array2d[float],
+    unreachable: wp.array2d[wp.int32],
 ):
     """Residual -> foot targets -> joint targets. Launch with ``dim=(num_envs, 4)``.
 

@@ -57,23 +57,23 @@ NUM_STATS = len(STAT_NAMES)
 
 @wp.kernel
 def termination_kernel(
-    root_tf: wp.array(dtype=wp.transform),
-    joint_pos: wp.array2d(dtype=float),
-    body_contact: wp.array(dtype=wp.int32),
-    blown_up: wp.array(dtype=wp.int32),
-    target: wp.array2d(dtype=float),
+    root_tf: wp.array[wp.transform],
+    joint_pos: wp.array2d[float],
+    body_contact: wp.array[wp.int32],
+    blown_up: wp.array[wp.int32],
+    target: wp.array2d[float],
     d_min: float,
     min_height: float,
     min_up_z: float,
     contact_steps: int,
     max_steps: int,
-    contact_run: wp.array(dtype=wp.int32),
-    episode_step: wp.array(dtype=wp.int32),
-    distance: wp.array(dtype=float),
-    reached: wp.array(dtype=wp.int32),
-    fall: wp.array(dtype=wp.int32),
-    timeout: wp.array(dtype=wp.int32),
-    done: wp.array(dtype=wp.int32),
+    contact_run: wp.array[wp.int32],
+    episode_step: wp.array[wp.int32],
+    distance: wp.array[float],
+    reached: wp.array[wp.int32],
+    fall: wp.array[wp.int32],
+    timeout: wp.array[wp.int32],
+    done: wp.array[wp.int32],
 ):
     """Falls, time-outs and target distance after the physics. Launch with ``dim=num_envs``.
 
@@ -143,17 +143,17 @@ def termination_kernel(
 
 @wp.kernel
 def episode_stats_kernel(
-    done: wp.array(dtype=wp.int32),
-    fall: wp.array(dtype=wp.int32),
-    timeout: wp.array(dtype=wp.int32),
-    blown_up: wp.array(dtype=wp.int32),
-    reached: wp.array(dtype=wp.int32),
-    episode_step: wp.array(dtype=wp.int32),
-    terms: wp.array2d(dtype=float),
-    reward: wp.array(dtype=float),
-    targets_reached: wp.array(dtype=wp.int32),
-    need_target: wp.array(dtype=wp.int32),
-    stats: wp.array2d(dtype=float),
+    done: wp.array[wp.int32],
+    fall: wp.array[wp.int32],
+    timeout: wp.array[wp.int32],
+    blown_up: wp.array[wp.int32],
+    reached: wp.array[wp.int32],
+    episode_step: wp.array[wp.int32],
+    terms: wp.array2d[float],
+    reward: wp.array[float],
+    targets_reached: wp.array[wp.int32],
+    need_target: wp.array[wp.int32],
+    stats: wp.array2d[float],
 ):
     """Accumulate statistics (columns :data:`STAT_NAMES`). Launch with ``dim=num_envs``.
 
@@ -199,10 +199,10 @@ def episode_stats_kernel(
 
 @wp.kernel
 def clear_episode_kernel(
-    mask: wp.array(dtype=wp.int32),
-    episode_step: wp.array(dtype=wp.int32),
-    targets_reached: wp.array(dtype=wp.int32),
-    contact_run: wp.array(dtype=wp.int32),
+    mask: wp.array[wp.int32],
+    episode_step: wp.array[wp.int32],
+    targets_reached: wp.array[wp.int32],
+    contact_run: wp.array[wp.int32],
 ):
     """Zero the per-episode counters where ``mask != 0``. Launch with ``dim=num_envs``."""
     i = wp.tid()
@@ -214,19 +214,19 @@ def clear_episode_kernel(
 
 @wp.kernel
 def respawn_kernel(
-    mask: wp.array(dtype=wp.int32),
+    mask: wp.array[wp.int32],
     seed: int,
-    points: wp.array(dtype=wp.vec3),
-    pool_a: wp.array(dtype=wp.int32),
-    pool_b: wp.array(dtype=wp.int32),
+    points: wp.array[wp.vec3],
+    pool_a: wp.array[wp.int32],
+    pool_b: wp.array[wp.int32],
     frac_a: float,
     arena_half: float,
     init_height: float,
-    episode_index: wp.array(dtype=wp.int32),
-    reset_pos: wp.array(dtype=wp.vec3),
-    reset_yaw: wp.array(dtype=float),
-    ground_z: wp.array(dtype=float),
-    arena: wp.array(dtype=wp.vec3),
+    episode_index: wp.array[wp.int32],
+    reset_pos: wp.array[wp.vec3],
+    reset_yaw: wp.array[float],
+    ground_z: wp.array[float],
+    arena: wp.array[wp.vec3],
 ):
     """Draw the next episode's start for envs with ``mask != 0``. Launch with ``dim=num_envs``.
 
@@ -267,14 +267,14 @@ def respawn_kernel(
 
 @wp.kernel
 def plan_respawn_kernel(
-    mask: wp.array(dtype=wp.int32),
-    starts: wp.array(dtype=wp.vec4),
+    mask: wp.array[wp.int32],
+    starts: wp.array[wp.vec4],
     init_height: float,
-    episode_index: wp.array(dtype=wp.int32),
-    reset_pos: wp.array(dtype=wp.vec3),
-    reset_yaw: wp.array(dtype=float),
-    ground_z: wp.array(dtype=float),
-    arena: wp.array(dtype=wp.vec3),
+    episode_index: wp.array[wp.int32],
+    reset_pos: wp.array[wp.vec3],
+    reset_yaw: wp.array[float],
+    ground_z: wp.array[float],
+    arena: wp.array[wp.vec3],
 ):
     """Evaluation counterpart of :data:`respawn_kernel`: every episode of env ``i`` starts at the
     planned ``starts[i] = (x, y, ground z, yaw)``, targets unbounded. Launch with ``dim=num_envs``."""

@@ -57,7 +57,7 @@ def obs_slices() -> dict[str, slice]:
 
 
 @wp.func
-def support_relative_com(q_rot: wp.quat, joints: wp.array2d(dtype=float), i: int) -> wp.vec3:
+def support_relative_com(q_rot: wp.quat, joints: wp.array2d[float], i: int) -> wp.vec3:
     """Trunk origin minus the feet centroid, in the heading frame [m]."""
     c = wp.vec3(0.0)
     for leg in range(4):
@@ -70,15 +70,15 @@ def support_relative_com(q_rot: wp.quat, joints: wp.array2d(dtype=float), i: int
 
 @wp.kernel
 def observation_kernel(
-    root_tf: wp.array(dtype=wp.transform),
-    root_vel: wp.array(dtype=wp.spatial_vector),
-    command: wp.array2d(dtype=float),
-    joint_pos: wp.array2d(dtype=float),
-    joint_vel: wp.array2d(dtype=float),
-    foot_contact: wp.array2d(dtype=wp.int32),
-    fresh: wp.array(dtype=wp.int32),
-    r_lpf: wp.array2d(dtype=float),
-    obs: wp.array2d(dtype=float),
+    root_tf: wp.array[wp.transform],
+    root_vel: wp.array[wp.spatial_vector],
+    command: wp.array2d[float],
+    joint_pos: wp.array2d[float],
+    joint_vel: wp.array2d[float],
+    foot_contact: wp.array2d[wp.int32],
+    fresh: wp.array[wp.int32],
+    r_lpf: wp.array2d[float],
+    obs: wp.array2d[float],
 ):
     """Assemble the observation. Launch with ``dim=num_envs``.
 

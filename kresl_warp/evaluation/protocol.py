@@ -188,7 +188,7 @@ def evaluate_terrain(terrain_name: str, terrain, controllers: list[str], *, epis
 
 
 @wp.kernel
-def _trunk_points_kernel(seed: int, half: wp.vec3, points: wp.array(dtype=wp.vec3)):
+def _trunk_points_kernel(seed: int, half: wp.vec3, points: wp.array[wp.vec3]):
     i = wp.tid()
     points[i] = random_point_on_box(wp.rand_init(seed, i), half)
 

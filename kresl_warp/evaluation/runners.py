@@ -153,7 +153,7 @@ class MPCRunner:
 
 
 @wp.kernel
-def _count_kernel(reached: wp.array(dtype=wp.int32), count: wp.array(dtype=wp.int32)):
+def _count_kernel(reached: wp.array[wp.int32], count: wp.array[wp.int32]):
     i = wp.tid()
     count[i] = count[i] + reached[i]
 

@@ -17,17 +17,17 @@ END_NAMES = {RUNNING: "running", SUCCESS: "success", FALL: "fall", TIMEOUT: "tim
 
 @wp.kernel
 def track_kernel(
-    fall: wp.array(dtype=wp.int32),
-    reached: wp.array(dtype=wp.int32),
-    blown_up: wp.array(dtype=wp.int32),
-    reward: wp.array(dtype=float),
+    fall: wp.array[wp.int32],
+    reached: wp.array[wp.int32],
+    blown_up: wp.array[wp.int32],
+    reward: wp.array[float],
     num_targets: int,
     limit_steps: int,
-    end: wp.array(dtype=wp.int32),
-    steps: wp.array(dtype=wp.int32),
-    since_target: wp.array(dtype=wp.int32),
-    targets: wp.array(dtype=wp.int32),
-    reward_sum: wp.array(dtype=float),
+    end: wp.array[wp.int32],
+    steps: wp.array[wp.int32],
+    since_target: wp.array[wp.int32],
+    targets: wp.array[wp.int32],
+    reward_sum: wp.array[float],
 ):
     """Advance every running episode by one control step. Launch with ``dim=num_envs``.
 
