@@ -16,6 +16,9 @@ from kresl_warp.kernels.command import quat_yaw
 
 UNBOUNDED = 1.0e6
 """Arena half-size meaning "no bound" [m]."""
+DRAWS = wp.constant(8)
+"""Candidates :data:`target_kernel` draws for each new target (all of them, so the random stream
+does not depend on the arena; the first inside the arena is kept)."""
 
 
 @wp.func
@@ -38,9 +41,9 @@ def target_kernel(
 ):
     """New planar targets where ``mask != 0``: uniform direction (or, with probability
     ``uturn_prob``, behind the trunk within ``+-uturn_spread`` of straight back: a U-turn as the
-    courses make them), distance U[r_min, r_max] from the trunk, redrawn (up to 8 times, uniform)
-    until inside the env's arena square; if none lands inside, ``r_min`` toward the arena centre.
-    Launch with ``dim=num_envs``.
+    courses make them), distance U[r_min, r_max] from the trunk, redrawn (up to :data:`DRAWS`
+    times, uniform) until inside the env's arena square; if none lands inside, ``r_min`` toward the
+    arena centre. Launch with ``dim=num_envs``.
 
     Args:
         root_tf: trunk pose. Shape: (num_envs,)
@@ -69,7 +72,7 @@ def target_kernel(
     if uturn_prob > 0.0:
         if wp.randf(state) < uturn_prob:
             uturn = 1
-    for attempt in range(8):
+    for attempt in range(DRAWS):
         ang = 2.0 * wp.pi * wp.randf(state)
         if attempt == 0 and uturn == 1:
             ang = quat_yaw(wp.transform_get_rotation(root_tf[i])) + wp.pi + uturn_spread * (2.0 * wp.randf(state) - 1.0)

@@ -59,6 +59,12 @@ def size_for_cpu(cfg: SimConfig) -> SimConfig:
     return cfg
 
 
+_NUM_JOINTS = wp.constant(NUM_JOINTS)
+_ROBOT_NQ = wp.constant(7 + NUM_JOINTS)
+"""Generalised coordinates of one A1: free joint (position + quaternion) and 12 leg joints."""
+_ROBOT_NV = wp.constant(6 + NUM_JOINTS)
+"""Generalised velocities of one A1: free joint (linear + angular) and 12 leg joints."""
+
 # geom roles for contact classification
 _ROLE_NONE = -1
 _ROLE_BODY = 4  # trunk or thigh touching something: a fall indicator (calves brush the ground
@@ -107,7 +113,7 @@ def _reset_kernel(
     joint_q[r + 4] = quat[1]
     joint_q[r + 5] = quat[2]
     joint_q[r + 6] = quat[3]
-    for j in range(12):
+    for j in range(_NUM_JOINTS):
         joint_q[r + 7 + j] = stand_q[j]
         q_target[e, j] = stand_q[j]
         tau_ff[e, j] = 0.0
@@ -176,12 +182,12 @@ def _blowup_kernel(
     e = wp.tid()
     bad = int(0)
     r = q_start[e]
-    for i in range(19):
+    for i in range(_ROBOT_NQ):
         x = joint_q[r + i]
         if not wp.isfinite(x):
             bad = 1
     v = qd_start[e]
-    for i in range(18):
+    for i in range(_ROBOT_NV):
         x = joint_qd[v + i]
         if not wp.isfinite(x):
             bad = 1

@@ -443,3 +443,58 @@ def test_fall_height_is_measured_against_the_feet():
               inputs=[tf, q, zeros, zeros, target, 0.5, f.min_height, float(np.cos(np.radians(f.max_tilt_deg))),
                       f.contact_steps, 1000], outputs=outs, device="cpu")
     assert list(outs[4].numpy()) == [0, 1]
+
+
+def episode_stats_np(done, fall, timeout, blown_up, reached, episode_step, terms, reward, targets_reached):
+    """NumPy twin of ``episode_stats_kernel`` on zeroed sums: ``(stats by STAT_NAMES column,
+    terms, reward, targets_reached, need_target)`` after one step."""
+    terms, reward = terms.copy(), reward.copy()
+    terms[blown_up != 0] = 0.0
+    reward[blown_up != 0] = 0.0
+    n = targets_reached + reached
+    end = done != 0
+    col = {
+        "steps": np.ones(len(done)),
+        "reward": reward,
+        **{name: terms[:, k] for k, name in enumerate(TERM_NAMES)},
+        "episodes": end * 1.0,
+        "successes": end & (n > 2) & (fall == 0) & (blown_up == 0),
+        "falls": end * fall,
+        "timeouts": end * (blown_up == 0) * timeout,
+        "blowups": end & (blown_up != 0),
+        "episode_targets": end * n,
+        "episode_steps": end * episode_step,
+    }
+    stats = np.stack([np.asarray(col[name], np.float64) for name in ep.STAT_NAMES], 1)
+    return stats, terms, reward, n, ((reached != 0) | end).astype(np.int32)
+
+
+def test_episode_stats_match_numpy(device):
+    """Every statistics column is written where STAT_NAMES names it (the kernel indexes columns by
+    name), blown-up steps pay nothing, success needs three targets and no fall."""
+    rng = np.random.default_rng(3)
+    n = 256
+    done = (rng.random(n) < 0.5).astype(np.int32)
+    fall = done * (rng.random(n) < 0.4).astype(np.int32)
+    blown_up = done * (1 - fall) * (rng.random(n) < 0.3).astype(np.int32)
+    timeout = done * (1 - fall)
+    reached = (rng.random(n) < 0.3).astype(np.int32)
+    episode_step = rng.integers(1, 12000, n).astype(np.int32)
+    targets_reached = rng.integers(0, 5, n).astype(np.int32)
+    terms = rng.normal(size=(n, NUM_TERMS)).astype(np.float32)
+    reward = terms.sum(1).astype(np.float32)
+    i32 = lambda a: wp.array(a, dtype=wp.int32, device=device)  # noqa: E731
+    f32 = lambda a: wp.array(a, dtype=float, device=device)  # noqa: E731
+    terms_w, reward_w, tr_w = f32(terms), f32(reward), i32(targets_reached)
+    need = wp.zeros(n, dtype=wp.int32, device=device)
+    stats = wp.zeros((n, ep.NUM_STATS), dtype=float, device=device)
+    wp.launch(ep.episode_stats_kernel, dim=n, device=device,
+              inputs=[i32(done), i32(fall), i32(timeout), i32(blown_up), i32(reached), i32(episode_step)],
+              outputs=[terms_w, reward_w, tr_w, need, stats])
+    ref = episode_stats_np(done, fall, timeout, blown_up, reached, episode_step, terms, reward, targets_reached)
+    assert ep.STAT_NAMES[2:2 + NUM_TERMS] == TERM_NAMES
+    np.testing.assert_allclose(stats.numpy(), ref[0], rtol=1e-6, atol=1e-6)
+    np.testing.assert_array_equal(terms_w.numpy(), ref[1])
+    np.testing.assert_array_equal(reward_w.numpy(), ref[2])
+    np.testing.assert_array_equal(tr_w.numpy(), ref[3])
+    np.testing.assert_array_equal(need.numpy(), ref[4])

@@ -23,18 +23,13 @@ import numpy as np
 import warp as wp
 
 from kresl_warp.kernels.ik import leg_fk
+from kresl_warp.kernels.reward import NUM_TERMS, TERM_NAMES
 from kresl_warp.kernels.targets import UNBOUNDED
 
 STAT_NAMES = (
     "steps",
     "reward",
-    "lin_vel",
-    "ang_vel",
-    "upright",
-    "distance",
-    "roll_pitch",
-    "fall",
-    "target",
+    *TERM_NAMES,
     "episodes",
     "successes",
     "falls",
@@ -44,10 +39,24 @@ STAT_NAMES = (
     "episode_steps",
 )
 """Columns of the per-env statistics accumulator: per-step sums (steps, reward and its seven
-terms), then per finished episode (count, successes, falls, time-outs, blow-ups, targets, steps)."""
+terms, ``kernels.reward.TERM_NAMES``), then per finished episode (count, successes, falls,
+time-outs, blow-ups, targets, steps)."""
 
 NUM_STATS = len(STAT_NAMES)
 
+# the columns :data:`episode_stats_kernel` writes, by name (never by a literal index)
+_STEPS = wp.constant(STAT_NAMES.index("steps"))
+_REWARD = wp.constant(STAT_NAMES.index("reward"))
+_TERMS = wp.constant(STAT_NAMES.index(TERM_NAMES[0]))
+"""First of the ``NUM_TERMS`` reward-term columns (in ``TERM_NAMES`` order)."""
+_EPISODES = wp.constant(STAT_NAMES.index("episodes"))
+_SUCCESSES = wp.constant(STAT_NAMES.index("successes"))
+_FALLS = wp.constant(STAT_NAMES.index("falls"))
+_TIMEOUTS = wp.constant(STAT_NAMES.index("timeouts"))
+_BLOWUPS = wp.constant(STAT_NAMES.index("blowups"))
+_EPISODE_TARGETS = wp.constant(STAT_NAMES.index("episode_targets"))
+_EPISODE_STEPS = wp.constant(STAT_NAMES.index("episode_steps"))
+_NUM_TERMS = wp.constant(NUM_TERMS)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -135,10 +144,7 @@ def termination_kernel(
     reached[i] = r
     fall[i] = f
     timeout[i] = t
-    if f != 0 or t != 0:
-        done[i] = 1
-    else:
-        done[i] = 0
+    done[i] = wp.where(f != 0 or t != 0, 1, 0)
 
 
 @wp.kernel
@@ -163,7 +169,7 @@ def episode_stats_kernel(
     Args:
         done, fall, timeout, blown_up, reached: this step's flags. Shape: (num_envs,), int32
         episode_step: steps into the episode, this one included. Shape: (num_envs,), int32
-        terms: in/out reward terms. Shape: (num_envs, 7)
+        terms: in/out reward terms. Shape: (num_envs, NUM_TERMS)
         reward: in/out reward. Shape: (num_envs,)
         targets_reached: in/out targets reached this episode. Shape: (num_envs,), int32
         need_target: out, draw a new target. Shape: (num_envs,), int32
@@ -171,30 +177,27 @@ def episode_stats_kernel(
     """
     i = wp.tid()
     if blown_up[i] != 0:
-        for k in range(7):
+        for k in range(_NUM_TERMS):
             terms[i, k] = 0.0
         reward[i] = 0.0
-    stats[i, 0] = stats[i, 0] + 1.0
-    stats[i, 1] = stats[i, 1] + reward[i]
-    for k in range(7):
-        stats[i, 2 + k] = stats[i, 2 + k] + terms[i, k]
+    stats[i, _STEPS] = stats[i, _STEPS] + 1.0
+    stats[i, _REWARD] = stats[i, _REWARD] + reward[i]
+    for k in range(_NUM_TERMS):
+        stats[i, _TERMS + k] = stats[i, _TERMS + k] + terms[i, k]
     n = targets_reached[i] + reached[i]
     targets_reached[i] = n
     if done[i] != 0:
-        stats[i, 9] = stats[i, 9] + 1.0
+        stats[i, _EPISODES] = stats[i, _EPISODES] + 1.0
         if n > 2 and fall[i] == 0 and blown_up[i] == 0:
-            stats[i, 10] = stats[i, 10] + 1.0
-        stats[i, 11] = stats[i, 11] + float(fall[i])
+            stats[i, _SUCCESSES] = stats[i, _SUCCESSES] + 1.0
+        stats[i, _FALLS] = stats[i, _FALLS] + float(fall[i])
         if blown_up[i] != 0:
-            stats[i, 13] = stats[i, 13] + 1.0
+            stats[i, _BLOWUPS] = stats[i, _BLOWUPS] + 1.0
         else:
-            stats[i, 12] = stats[i, 12] + float(timeout[i])
-        stats[i, 14] = stats[i, 14] + float(n)
-        stats[i, 15] = stats[i, 15] + float(episode_step[i])
-    if reached[i] != 0 or done[i] != 0:
-        need_target[i] = 1
-    else:
-        need_target[i] = 0
+            stats[i, _TIMEOUTS] = stats[i, _TIMEOUTS] + float(timeout[i])
+        stats[i, _EPISODE_TARGETS] = stats[i, _EPISODE_TARGETS] + float(n)
+        stats[i, _EPISODE_STEPS] = stats[i, _EPISODE_STEPS] + float(episode_step[i])
+    need_target[i] = wp.where(reached[i] != 0 or done[i] != 0, 1, 0)
 
 
 @wp.kernel

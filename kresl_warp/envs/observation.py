@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import warp as wp
 
+from kresl_warp.config import NUM_JOINTS
 from kresl_warp.kernels.ik import leg_fk
 from kresl_warp.kernels.reward import heading_planar, quat_heading, quat_pitch, quat_roll
 
@@ -54,6 +55,22 @@ def obs_slices() -> dict[str, slice]:
         out[name] = slice(k, k + n)
         k += n
     return out
+
+
+# the first column of each term, as observation_kernel writes it (never a literal index)
+_COL = {name: cut.start for name, cut in obs_slices().items()}
+_LIN_VEL = wp.constant(_COL["base_lin_vel"])
+_ANG_VEL = wp.constant(_COL["base_ang_vel"])
+_V_CMD = wp.constant(_COL["v_cmd"])
+_YAW_CMD = wp.constant(_COL["yaw_cmd"])
+_Q = wp.constant(_COL["q"])
+_QD = wp.constant(_COL["qd"])
+_COM = wp.constant(_COL["com"])
+_PITCH = wp.constant(_COL["pitch"])
+_ROLL = wp.constant(_COL["roll"])
+_FOOT_CONTACT = wp.constant(_COL["foot_contact"])
+_RESIDUAL = wp.constant(_COL["residual"])
+_NUM_JOINTS = wp.constant(NUM_JOINTS)
 
 
 @wp.func
@@ -97,23 +114,23 @@ def observation_kernel(
     vb = wp.quat_rotate_inv(rot, wp.spatial_top(root_vel[i]))
     wb = wp.quat_rotate_inv(rot, wp.spatial_bottom(root_vel[i]))
     for k in range(3):
-        obs[i, k] = vb[k]
-        obs[i, 3 + k] = wb[k]
-    obs[i, 6] = command[i, 0]
-    obs[i, 7] = command[i, 1]
-    obs[i, 8] = command[i, 2]
-    for j in range(12):
-        obs[i, 9 + j] = joint_pos[i, j]
-        obs[i, 21 + j] = joint_vel[i, j]
+        obs[i, _LIN_VEL + k] = vb[k]
+        obs[i, _ANG_VEL + k] = wb[k]
+    obs[i, _V_CMD] = command[i, 0]
+    obs[i, _V_CMD + 1] = command[i, 1]
+    obs[i, _YAW_CMD] = command[i, 2]
+    for j in range(_NUM_JOINTS):
+        obs[i, _Q + j] = joint_pos[i, j]
+        obs[i, _QD + j] = joint_vel[i, j]
     com = support_relative_com(rot, joint_pos, i)
     for k in range(3):
-        obs[i, 33 + k] = com[k]
-    obs[i, 36] = quat_pitch(rot)
-    obs[i, 37] = quat_roll(rot)
+        obs[i, _COM + k] = com[k]
+    obs[i, _PITCH] = quat_pitch(rot)
+    obs[i, _ROLL] = quat_roll(rot)
     for leg in range(4):
         c = 0.0
         if fresh[i] == 0 and foot_contact[i, leg] != 0:
             c = 1.0
-        obs[i, 38 + leg] = c
-    for j in range(12):
-        obs[i, 42 + j] = r_lpf[i, j]
+        obs[i, _FOOT_CONTACT + leg] = c
+    for j in range(_NUM_JOINTS):
+        obs[i, _RESIDUAL + j] = r_lpf[i, j]
