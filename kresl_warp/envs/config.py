@@ -8,19 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from kresl_warp.config import (
-    GAITS,
-    RIDE_HEIGHT,
-    SEED,
-    STEP_HEIGHT,
-    T_STANCE,
-    TARGET_DISTANCE,
-    CommandConfig,
-    LPFConfig,
-    PDConfig,
-    PushConfig,
-    SimConfig,
-)
+from kresl_warp.config import GAITS, RIDE_HEIGHT, SEED, STEP_HEIGHT, T_STANCE, TARGET_DISTANCE
+from kresl_warp.config import CommandConfig, LPFConfig, PDConfig, PushConfig, SimConfig
 
 
 @dataclass

@@ -23,18 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from kresl_warp.config import (
-    GAITS,
-    RIDE_HEIGHT,
-    SEED,
-    STEP_HEIGHT,
-    T_STANCE,
-    TARGET_DISTANCE,
-    SimConfig,
-    atomic_write_text,
-    atomic_write_via,
-    to_dict,
-)
+from kresl_warp.config import GAITS, RIDE_HEIGHT, SEED, STEP_HEIGHT, T_STANCE, TARGET_DISTANCE
+from kresl_warp.config import SimConfig, atomic_write_text, atomic_write_via, to_dict
 from kresl_warp.mpc import swing as sw
 from kresl_warp.mpc.expert import MPCExpert
 
