@@ -7,7 +7,8 @@ from pathlib import Path
 import typer
 
 from kresl_warp import checks
-from kresl_warp.cli.common import BadInput, check_device, fail
+from kresl_warp.cli.common import check_device, fail
+from kresl_warp.errors import BadInput
 
 _DEVICE_HELP = "Warp device: cpu or cuda:N"
 _OUT_HELP = "Output folder (PNG + JSON)"

@@ -18,8 +18,9 @@ import typer
 
 from kresl_warp import checks
 from kresl_warp import overrides as ov
-from kresl_warp.cli.common import BadInput, check_device, fail, interrupted
+from kresl_warp.cli.common import check_device, fail, interrupted
 from kresl_warp.config import atomic_write_text, save_config
+from kresl_warp.errors import BadInput
 from kresl_warp.evaluation.config import EvalConfig
 from kresl_warp.evaluation.jobs import (
     default_jobs,

@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 import typer
 
-from kresl_warp.cli.common import BadInput, check_out_file, fail
+from kresl_warp.cli.common import check_out_file, fail
+from kresl_warp.errors import BadInput
 
 terrain_app = typer.Typer(
     help="Terrains: list them, plot one (height map and 3-D view), export its mesh (.obj/.stl/.glb/.ply).",

@@ -10,7 +10,8 @@ import typer
 
 from kresl_warp import checks
 from kresl_warp import overrides as ov
-from kresl_warp.cli.common import BadInput, check_device, fail
+from kresl_warp.cli.common import check_device, fail
+from kresl_warp.errors import BadInput
 
 
 def _auto_device() -> str:
