@@ -88,7 +88,7 @@ class ResidualEnv(VecEnv):
         self.env_cfg = cfg
         self.cfg = to_dict(cfg)
         """Configuration as a plain dict (rsl-rl's ``VecEnv.cfg``)."""
-        self.num_envs = n = cfg.sim.num_envs
+        self.num_envs = cfg.sim.num_envs
         self.max_episode_length = cfg.max_episode_steps
         self.wp_device = d = wp.get_device(cfg.sim.device)
         self.device = str(wp.device_to_torch(d))
