@@ -1,2 +1,3 @@
-"""Warp kernels of the paper's analytical boxes: PD, gait generator, IK/FK, command generator,
-low-pass filter, pushes and rewards. Each module is one box; math lives in ``@wp.func`` helpers."""
+"""Warp kernels of the paper's analytical boxes: PD, gait generator, IK/FK, command generator and
+its target sampler, low-pass filter, the kernel MLP's layers, pushes and rewards. Each module is one
+box; math lives in ``@wp.func`` helpers. :mod:`kresl_warp.pipeline` launches them in Fig. 1's order."""
