@@ -117,21 +117,13 @@ def command_params(cfg: CommandConfig | None = None, control_dt: float = 0.005) 
         )
     ramp = cfg.max_delta / (decimation * control_dt)
     p = CommandParams()
+    for name in CommandParams.vars:  # every constant but the decimation is the config field of its name
+        if name != "decimation":
+            setattr(p, name, float(getattr(cfg, name)))
     p.decimation = int(decimation)
-    p.max_delta = float(cfg.max_delta)
-    p.vx_max = float(cfg.vx_max)
-    p.vy_max = float(cfg.vy_max)
-    p.yaw_rate_max = float(cfg.yaw_rate_max)
-    p.d_min = float(cfg.d_min)
-    p.k_yaw = float(cfg.k_yaw)
+    # the two decelerations are fractions of the ramp rate in the config, [rad/s^2] and [m/s^2] here
     p.yaw_brake = float(cfg.yaw_brake * ramp)
-    p.k_vx = float(cfg.k_vx)
-    p.k_vy = float(cfg.k_vy)
-    p.arrive_speed = float(cfg.arrive_speed)
     p.arrive_decel = float(cfg.arrive_decel * ramp)
-    p.turn_angle = float(cfg.turn_angle)
-    p.k_cross = float(cfg.k_cross)
-    p.cross_max = float(cfg.cross_max)
     return p
 
 

@@ -3,6 +3,7 @@ turning toward a target behind, and reaching targets with an ideal (kinematic) b
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -12,6 +13,7 @@ import warp as wp
 from kresl_warp.config import TARGET_DISTANCE, CommandConfig
 from kresl_warp.kernels.command import (
     LINE_WIDTH,
+    CommandParams,
     command_params,
     command_reset,
     command_step,
@@ -209,6 +211,14 @@ def test_params_from_config():
     assert p.arrive_decel == pytest.approx(CFG.arrive_decel * ramp)
     q = command_params(CommandConfig(k_cross=0.25, turn_angle=1.0), control_dt=DT)
     assert (q.k_cross, q.turn_angle) == (pytest.approx(0.25), pytest.approx(1.0))
+    # every other constant is the config field of its name, whatever its value
+    changed = CommandConfig(**{f.name: 1.25 * getattr(CFG, f.name) for f in dataclasses.fields(CFG)
+                               if f.name != "rate_hz"})
+    r = command_params(changed, control_dt=DT)
+    for name in CommandParams.vars:
+        if name not in ("decimation", "yaw_brake", "arrive_decel"):
+            assert getattr(r, name) == pytest.approx(getattr(changed, name)), name
+    assert r.yaw_brake == pytest.approx(changed.yaw_brake * changed.max_delta * changed.rate_hz)
     with pytest.raises(ValueError):
         command_params(CommandConfig(rate_hz=30.0), control_dt=DT)
 
