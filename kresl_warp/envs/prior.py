@@ -70,7 +70,8 @@ def check_prior(prior: nn.Module, device: str) -> None:
     z = torch.zeros(2, device=dev)
     try:
         with torch.no_grad():
-            out = prior(torch.zeros(2, 2, device=dev), z, torch.full((2, 4), 0.5, device=dev), z + STEP_HEIGHT, z + RIDE_HEIGHT)
+            out = prior(torch.zeros(2, 2, device=dev), z, torch.full((2, 4), 0.5, device=dev), z + STEP_HEIGHT,
+                        z + RIDE_HEIGHT)
     except Exception as exc:  # a foreign module: any failure is bad input
         sig = "(v_cmd, yaw_cmd, phase_norm, step_height, ride_height)"
         raise BadInput(f"the kernel does not take {sig}: {exc}") from None
