@@ -188,7 +188,8 @@ class TrainingMix(HeightfieldTerrain):
         kinds = self.tile_kinds
         want_bumps = rng.random(num_envs) < self.bumps_share
         out = np.empty(num_envs, dtype=np.int64)
-        for mask, pool in ((want_bumps, np.flatnonzero(kinds == BUMPS)), (~want_bumps, np.flatnonzero(kinds != BUMPS))):
+        pools = ((want_bumps, np.flatnonzero(kinds == BUMPS)), (~want_bumps, np.flatnonzero(kinds != BUMPS)))
+        for mask, pool in pools:
             if len(pool) == 0:  # bumps_fraction 0 or 1 on a small layout
                 pool = np.arange(len(kinds))
             out[mask] = pool[rng.integers(0, len(pool), size=int(mask.sum()))]
