@@ -11,6 +11,7 @@
 #   trainbench          training throughput (sim + PPO) at 16384 and 4096 envs, nothing else running
 #   train               `kresl train --preset fast` at 4096 envs for TRAIN_MINUTES (default 3); TRAIN_INIT=POLICY starts
 #                       the actor from a policy file (e.g. kresl_warp/pretrained/agent.pt) instead of from scratch
+#   trainpair           two `train` runs side by side: /tmp/train4k and /tmp/train4k_b (TRAIN_B_ARGS, TRAIN_B_SEED)
 #   trainpaper          `kresl train --preset paper` for TRAIN_MINUTES at PAPER_ENVS (default 2048), for the
 #                       learning-curve comparison with the fast preset
 #   train2gpu           (2-GPU machine) `kresl train --gpus 2` and a 1-GPU run at the same per-GPU env
@@ -99,6 +100,21 @@ for stage in "$@"; do
       tar czf "$OUT/train4k.tgz" -C /tmp/train4k agent.pt checkpoint.pt metrics.csv learning_curve.png train.json command.txt \
         policy.onnx $(cd /tmp/train4k && ls best_policy.pt 2>/dev/null)
       tail -n 3 /tmp/collect_none.log /tmp/collect_ext.log 2>/dev/null ;;
+    trainpair)
+      # two fast-preset runs side by side on one GPU (at 4096 envs neither fills it): /tmp/train4k as the
+      # `train` stage, and /tmp/train4k_b with the extra options in TRAIN_B_ARGS (e.g. "--set env.push.force=100,350")
+      log trainpair
+      pair() {
+        timeout -s INT -k 40 ${TRAIN_TIMEOUT:-420} kresl train --kernel kresl_warp/pretrained/kernel_base.pt --envs ${TRAIN_ENVS:-4096} \
+          --steps 200M --minutes ${TRAIN_MINUTES:-3} ${TRAIN_INIT:+--init "$TRAIN_INIT"} --device cuda:0 --seed $2 \
+          --push-stride ${PUSH_STRIDE:-5} --out $1 $3 > $1.log 2>&1
+        grep -E "^it|preset|done" $1.log | awk 'NR%10==1' | tail -30 > "$OUT/$(basename $1).txt"
+        python3 -c "from kresl_warp.train import save_policy; save_policy('$1', '$1/agent.pt')"
+        tar czf "$OUT/$(basename $1).tgz" -C $1 agent.pt checkpoint.pt metrics.csv learning_curve.png train.json command.txt \
+          policy.onnx $(cd $1 2>/dev/null && ls best_policy.pt 2>/dev/null)
+      }
+      pair /tmp/train4k 0 "" & pair /tmp/train4k_b ${TRAIN_B_SEED:-1} "${TRAIN_B_ARGS:-}" & wait
+      tail -n 4 /tmp/train4k.log /tmp/train4k_b.log ;;
     trainpaper)
       log trainpaper
       # PAPER_BG=1: in the background, beside a following `train` stage on the same GPU
@@ -141,7 +157,7 @@ for stage in "$@"; do
       # push sweep for each policy file in EVAL_AGENTS (default: the run's final and best policies)
       for agent in ${EVAL_AGENTS:-/tmp/train4k/agent.pt /tmp/train4k/best_policy.pt}; do
         [ -f "$agent" ] || continue
-        name=$(basename "$agent" .pt)
+        name=$(basename "$(dirname "$agent")")_$(basename "$agent" .pt)
         log evalagent "$name"
         ( time timeout ${EVAL_TIMEOUT:-260} kresl eval --terrain all --pushes --controller kernel+agent --device cuda:0 \
           --agent "$agent" --push-stride ${PUSH_STRIDE:-5} --out /tmp/evalagent_$name ) 2>&1 | grep -v "^Module" | tail -30 \
