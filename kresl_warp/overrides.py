@@ -451,8 +451,9 @@ def resolve(base, *, root: str, config: str | Path | None = None, flags: dict[st
             ``ignore``: other top-level keys it may hold (derived, not read back).
         terrain_field: the ``dict[str, str]`` field that a ``--set`` key without a dot goes to
             (a terrain parameter); without one such a key names a top-level field.
-        derived: paths the command sets itself from another field (path -> that field), refused
-            in ``--set``.
+        derived: paths the command sets itself from another field or flag (path -> that one), refused
+            in ``--set``; a path also covers every field under it (a section, a dict's keys),
+            the longest one given decides.
 
     Returns a new config; ``base`` is not changed.
     """
@@ -482,11 +483,53 @@ def resolve(base, *, root: str, config: str | Path | None = None, flags: dict[st
         else:
             names = find_path(cfg, key, root, where)
         dotted = ".".join(names)
-        if derived and dotted in derived:
-            raise BadInput(f"{where}{dotted} follows {derived[dotted]}; set {derived[dotted]} instead")
+        source = owned_by(derived, names)
+        if source is not None:
+            raise BadInput(f"{where}{dotted} follows {source}; set {source} instead")
         set_text(cfg, names, text, where, root)
     validate(cfg, root=root)
     return cfg
+
+
+def owned_by(derived: dict[str, str] | None, names: tuple[str, ...]) -> str | None:
+    """What sets the field at ``names`` according to ``derived`` (see :func:`resolve`): the entry of
+    the longest path that is ``names`` or lies above it; None where the field is free."""
+    for k in range(len(names), 0, -1):
+        source = (derived or {}).get(".".join(names[:k]))
+        if source is not None:
+            return source
+    return None
+
+
+def format_text(value) -> str:
+    """A typed field value as the ``--set`` text that :func:`parse_text` reads back to it
+    (floats by ``repr``, so exactly)."""
+    if value is None:
+        return "none"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, tuple):
+        return ",".join(format_text(v) for v in value)
+    return str(value)
+
+
+def diff_sets(cfg, base, prefix: str = "") -> list[str]:
+    """The ``--set`` items (``prefix`` + path ``=value``) that turn ``base`` into ``cfg``: one per
+    leaf field that differs (a ``dict`` field one per key that differs or is new; a removed key
+    cannot be written as a ``--set`` and raises ValueError)."""
+    items = []
+    for path, owner, _, _ in walk(base):
+        a, b = getattr(_owner(cfg, path), path[-1]), getattr(owner, path[-1])
+        key = prefix + ".".join(path)
+        if isinstance(b, dict):
+            if set(b) - set(a):
+                raise ValueError(f"{key}: keys {sorted(set(b) - set(a))} removed")
+            items += [f"{key}.{k}={v}" for k, v in a.items() if b.get(k) != v]
+        elif a != b or type(a) is not type(b):
+            items.append(f"{key}={format_text(a)}")
+    return items
 
 
 def explicit(ctx, **params) -> dict[str, Any]:
