@@ -2,20 +2,48 @@
 back by ``kresl eval --config`` (see :mod:`kresl_warp.overrides`).
 
 The fields are the command's flags; ``kresl eval`` writes them resolved (the terrain and
-controller lists, the weights files, workers, jobs and ``together`` as they ran). The worlds
-inside (physics, command generator, fall test, reward) are the SPEC defaults of
-:class:`~kresl_warp.envs.config.ResidualEnvConfig`, not settable here.
+controller lists, the weights files, workers, jobs and ``together`` as they ran). ``env`` is the
+evaluation world itself (physics, command generator and its chase-law gains, fall test, reward,
+kernel gait), one :class:`~kresl_warp.envs.config.ResidualEnvConfig` for every controller
+(:func:`eval_world`, settable as ``--set eval.env.command.k_cross=2``); the fields of it that
+each world's run sets (:data:`WORLD_OWNED`) stay at their defaults here.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from kresl_warp.config import SEED
+from kresl_warp.config import SEED, PushConfig
+from kresl_warp.envs.config import ResidualEnvConfig
 from kresl_warp.evaluation.plan import TIME_PER_TARGET
 
 EVAL_KIND = "kresl-eval"
 """``kind`` of an eval ``config.json``."""
+
+
+def eval_world() -> ResidualEnvConfig:
+    """The evaluation world's configuration with the paper's defaults: the residual env's SPEC
+    defaults (physics, command generator, fall test, reward, trot), random pushes off (the push
+    sweep starts its own), flat ground; the :data:`WORLD_OWNED` fields are set per world by
+    :func:`kresl_warp.evaluation.runners.eval_config`."""
+    return ResidualEnvConfig(push=PushConfig(enabled=False), terrain="flat", episode_s=120.0)
+
+
+WORLD_OWNED = {
+    "sim.num_envs": "--episodes",
+    "sim.device": "--device",
+    "sim.seed": "--seed",
+    "seed": "--seed",
+    "terrain": "--terrain",
+    "terrain_overrides": "the terrain parameters (--set KEY=VALUE, a key without a dot)",
+    "episode_s": "--time-per-target",
+    "push": "--pushes and --push-stride",
+    "push.substep_stride": "--push-stride",
+}
+"""Fields of :attr:`EvalConfig.env` (paths inside it) that every world's run sets itself (batch,
+device, seed, terrain, episode length; random pushes stay off, the sweep pushes with
+``--push-stride``) -> the flags that set them; ``--set`` refuses them (see
+:func:`kresl_warp.overrides.resolve`'s ``derived``)."""
 
 
 @dataclass
@@ -53,3 +81,8 @@ class EvalConfig:
     """One world for all terrains (and one for kernel and kernel+agent); None: on CUDA only."""
     terrain_overrides: dict[str, str] = field(default_factory=dict)
     """Terrain parameters (``--set key=value``), applied to every terrain of the run."""
+    env: ResidualEnvConfig = field(default_factory=eval_world)
+    """The evaluation world, for every controller (:func:`eval_world`; the MPC scores with its
+    command generator, fall test and reward too). ``--set eval.env.command.k_cross=2``,
+    ``eval.env.fall.min_height=0.1``, ``eval.env.sim.foot_friction=0.6``, ...; the
+    :data:`WORLD_OWNED` fields come from the flags."""

@@ -131,7 +131,7 @@ def _controller_result(res: dict, traj: np.ndarray, sl: slice, origin: np.ndarra
 def evaluate_courses(terrains: dict, controllers: list[str], *, episodes: int, device: str, seed: int,
                      time_per_target: float, kernel, policy, workers: int = 0, progress: Progress | None = None,
                      video_recorders: dict | None = None, together: bool = False,
-                     episode_range: tuple[int, int] | None = None) -> list[dict]:
+                     episode_range: tuple[int, int] | None = None, env_cfg=None) -> list[dict]:
     """All ``controllers`` on every terrain of ``terrains`` (name -> terrain object, ``None`` for the
     flat plane). With ``together``, every course sits in one world (a
     :class:`~kresl_warp.terrains.courses.CourseSet`) and ``kernel`` and ``kernel+agent`` share it
@@ -141,7 +141,8 @@ def evaluate_courses(terrains: dict, controllers: list[str], *, episodes: int, d
     without ``together``): controller -> a callable that makes a recorder for a runner's world;
     the first terrain's episodes are recorded. ``episode_range`` ``(first, stop)``: run only those
     episodes of the plan (one shard of a ``--jobs`` run; the result keeps the whole plan, and
-    :func:`merge_parts` appends the shards' episodes in order)."""
+    :func:`merge_parts` appends the shards' episodes in order). ``env_cfg``: the worlds'
+    configuration (:func:`~kresl_warp.evaluation.runners.eval_config`; default the paper's)."""
     from kresl_warp.evaluation.runners import world_groups
 
     full = {n: protocol_plan(t, episodes, seed) for n, t in terrains.items()}
@@ -156,7 +157,7 @@ def evaluate_courses(terrains: dict, controllers: list[str], *, episodes: int, d
             plan = concat_plans([plans[n] for _, n in blocks], [origins[n] for _, n in blocks])
             wname = names[0] if len(names) == 1 else "courses"
             runner = make_runner(group, plan, wname, world_terrain, kernel=kernel, policy=policy, device=device,
-                                 seed=seed, workers=workers, episode_s=episode_s)
+                                 seed=seed, workers=workers, episode_s=episode_s, env_cfg=env_cfg)
             rec = None
             if video_recorders and len(group) == 1 and group[0] in video_recorders and names[0] == next(iter(terrains)):
                 rec = video_recorders[group[0]](runner.world)
@@ -178,13 +179,13 @@ def evaluate_courses(terrains: dict, controllers: list[str], *, episodes: int, d
 
 def evaluate_terrain(terrain_name: str, terrain, controllers: list[str], *, episodes: int, device: str, seed: int,
                      time_per_target: float, kernel, policy, workers: int = 0, progress: Progress | None = None,
-                     video_recorders: dict | None = None) -> dict:
+                     video_recorders: dict | None = None, env_cfg=None) -> dict:
     """All ``controllers`` on one terrain, one world each. Returns ``{"terrain", "episodes",
     "time_per_target", "plan": {"starts", "targets"}, "controllers": {name: {"summary",
     "episodes", "trajectory", "recorder"}}}``; see :func:`evaluate_courses`."""
     return evaluate_courses({terrain_name: terrain}, controllers, episodes=episodes, device=device, seed=seed,
                             time_per_target=time_per_target, kernel=kernel, policy=policy, workers=workers,
-                            progress=progress, video_recorders=video_recorders)[0]
+                            progress=progress, video_recorders=video_recorders, env_cfg=env_cfg)[0]
 
 
 @wp.kernel
@@ -221,9 +222,10 @@ def push_plan(forces, attempts: int, seed: int, distance: float = 3.0) -> tuple[
 def push_sweep(controllers: list[str], *, attempts: int, device: str, seed: int, kernel, policy,
                forces=PUSH_FORCES, push_time: float = 2.0, duration: float = 0.3,
                time_per_target: float = TIME_PER_TARGET, workers: int = 0, progress: Progress | None = None,
-               substep_stride: int = 1, together: bool = False) -> dict:
+               substep_stride: int = 1, together: bool = False, env_cfg=None) -> dict:
     """Push-recovery success per force and controller (see the module docstring). With
-    ``together``, ``kernel`` and ``kernel+agent`` share one world (see :func:`evaluate_courses`)."""
+    ``together``, ``kernel`` and ``kernel+agent`` share one world (see :func:`evaluate_courses`).
+    ``env_cfg``: the worlds' configuration (see :func:`evaluate_courses`)."""
     from kresl_warp.evaluation.runners import world_groups
 
     one, force, point = push_plan(forces, attempts, seed)
@@ -235,7 +237,7 @@ def push_sweep(controllers: list[str], *, attempts: int, device: str, seed: int,
         plan = concat_plans([one] * g)
         runner = make_runner(group, plan, "flat", None, kernel=kernel, policy=policy,
                              device=device, seed=seed, workers=workers, episode_s=time_per_target + 10.0,
-                             substep_stride=substep_stride)
+                             substep_stride=substep_stride, env_cfg=env_cfg)
         step = int(round(push_time / runner.world.cfg.control_dt))
         pushes = {"step": step, "force": np.tile(force, (g, 1)), "point": np.tile(point, (g, 1)), "duration": duration}
         try:

@@ -12,6 +12,8 @@ and, after each :meth:`step`, exposes this step's device flags ``fall``, ``reach
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import math
 
 import numpy as np
@@ -28,19 +30,28 @@ CONTROLLERS = ("mpc", "kernel", "kernel+agent")
 """Names accepted by ``kresl eval --controller``."""
 
 
-def sim_config(num_envs: int, device: str, seed: int) -> SimConfig:
-    """The evaluation world: SPEC physics, robots dropped from 0.30 m onto the start point."""
-    return SimConfig(num_envs=num_envs, device=device, seed=seed)
+def sim_config(num_envs: int, device: str, seed: int, base: SimConfig | None = None) -> SimConfig:
+    """The evaluation world: SPEC physics (or ``base``'s), robots dropped from 0.30 m onto the
+    start point; ``num_envs``, ``device`` and ``seed`` are the run's."""
+    return dataclasses.replace(base or SimConfig(), num_envs=num_envs, device=device, seed=seed)
 
 
 def eval_config(num_envs: int, device: str, seed: int, *, terrain: str = "flat", episode_s: float = 120.0,
-                substep_stride: int = 1) -> ResidualEnvConfig:
+                substep_stride: int = 1, env_cfg: ResidualEnvConfig | None = None) -> ResidualEnvConfig:
     """The one configuration of an evaluation world, for every controller: the world
     (:func:`sim_config`), pushes off unless the sweep starts them, and the residual env's
-    command generator, fall test and reward, which the MPC runner scores with too."""
-    return ResidualEnvConfig(sim=sim_config(num_envs, device, seed),
-                             push=PushConfig(enabled=False, substep_stride=substep_stride),
-                             terrain=terrain, episode_s=episode_s, seed=seed)
+    command generator, fall test and reward, which the MPC runner scores with too.
+
+    ``env_cfg``: the world's configuration (``kresl eval --set eval.env...``; default
+    :func:`~kresl_warp.evaluation.config.eval_world`, the paper's); the fields a run owns
+    (:data:`~kresl_warp.evaluation.config.WORLD_OWNED`: batch, device, seed, terrain, episode
+    length, pushes) are set from the arguments, the rest kept. ``env_cfg`` is not changed."""
+    from kresl_warp.evaluation.config import eval_world
+
+    base = eval_world() if env_cfg is None else copy.deepcopy(env_cfg)
+    return dataclasses.replace(base, sim=sim_config(num_envs, device, seed, base.sim),
+                               push=PushConfig(enabled=False, substep_stride=substep_stride),
+                               terrain=terrain, terrain_overrides={}, episode_s=episode_s, seed=seed)
 
 
 class ResidualRunner:
@@ -49,14 +60,15 @@ class ResidualRunner:
 
     def __init__(self, plan, terrain_name: str, terrain, prior: torch.nn.Module, policy=None, *,
                  device: str = "cpu", seed: int = 0, episode_s: float = 120.0, substep_stride: int = 1,
-                 agent_envs: np.ndarray | None = None):
+                 agent_envs: np.ndarray | None = None, env_cfg: ResidualEnvConfig | None = None):
         """``agent_envs`` (optional, (E,) bool): the envs the residual agent drives; the others run
         the kernel alone (zero residual), so one world can hold both controllers. Default: all
-        envs when ``policy`` is given."""
+        envs when ``policy`` is given. ``env_cfg``: the world's configuration (:func:`eval_config`)."""
         from kresl_warp.envs.residual import ResidualEnv
 
         n = plan.num_episodes
-        cfg = eval_config(n, device, seed, terrain=terrain_name, episode_s=episode_s, substep_stride=substep_stride)
+        cfg = eval_config(n, device, seed, terrain=terrain_name, episode_s=episode_s, substep_stride=substep_stride,
+                          env_cfg=env_cfg)
         self.env = ResidualEnv(cfg, prior, terrain=terrain, plan=plan.arrays())
         self.world = self.env.world
         self.policy = policy
@@ -88,12 +100,15 @@ class MPCRunner:
     computed by the same kernels after every step."""
 
     def __init__(self, plan, terrain, *, device: str = "cpu", seed: int = 0, workers: int = 0,
-                 substep_stride: int = 1):
+                 substep_stride: int = 1, env_cfg: ResidualEnvConfig | None = None):
+        """``env_cfg``: the world's configuration (:func:`eval_config`): its physics, and the
+        command generator (chase-law gains), gait, fall test and reward the residual runners use."""
         from kresl_warp.mpc.expert import MPCExpert
         from kresl_warp.sim import World
 
         n = plan.num_episodes
-        cfg = eval_config(n, device, seed, substep_stride=substep_stride)
+        cfg = eval_config(n, device, seed, substep_stride=substep_stride, env_cfg=env_cfg)
+        self.cfg = cfg
         self.world = w = World(cfg.sim, push=cfg.push, terrain=terrain)
         self.expert = MPCExpert(w, gait=cfg.gait, t_stance=cfg.t_stance, workers=workers, seed=seed,
                                 command=cfg.command)
@@ -171,18 +186,23 @@ def world_groups(controllers: list[str], together: bool) -> list[list[str]]:
 
 
 def make_runner(controllers: str | list[str], plan, terrain_name: str, terrain, *, kernel, policy, device: str,
-                seed: int, workers: int, episode_s: float, substep_stride: int = 1):
+                seed: int, workers: int, episode_s: float, substep_stride: int = 1,
+                env_cfg: ResidualEnvConfig | None = None):
     """The runner of ``controllers``: one of :data:`CONTROLLERS`, or a :func:`world_groups` group
     with the plan's episodes split into equal consecutive blocks, one per controller.
-    ``kernel``/``policy``: loaded prior module and actor (``policy`` only for ``kernel+agent``)."""
+    ``kernel``/``policy``: loaded prior module and actor (``policy`` only for ``kernel+agent``).
+    ``env_cfg``: the world's configuration, the same for every controller (:func:`eval_config`;
+    default the paper's)."""
     group = [controllers] if isinstance(controllers, str) else list(controllers)
     for c in group:
         if c not in CONTROLLERS:
             raise ValueError(f"unknown controller {c!r}")
     if group == ["mpc"]:
-        return MPCRunner(plan, terrain, device=device, seed=seed, workers=workers, substep_stride=substep_stride)
+        return MPCRunner(plan, terrain, device=device, seed=seed, workers=workers, substep_stride=substep_stride,
+                         env_cfg=env_cfg)
     if "mpc" in group:
         raise ValueError(f"mpc cannot share a world with {group}")
     agent = np.repeat([c == "kernel+agent" for c in group], plan.num_episodes // len(group))
     return ResidualRunner(plan, terrain_name, terrain, kernel, policy if agent.any() else None, device=device,
-                          seed=seed, episode_s=episode_s, substep_stride=substep_stride, agent_envs=agent)
+                          seed=seed, episode_s=episode_s, substep_stride=substep_stride, agent_envs=agent,
+                          env_cfg=env_cfg)
