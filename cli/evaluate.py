@@ -7,6 +7,7 @@ over each terrain's height map, the push sweep) into ``--out``.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import shlex
@@ -19,9 +20,9 @@ import typer
 from kresl_warp import checks
 from kresl_warp import overrides as ov
 from kresl_warp.cli.common import check_device, fail, interrupted
-from kresl_warp.config import atomic_write_text, save_config
+from kresl_warp.config import atomic_write_text, save_config, to_dict
 from kresl_warp.errors import BadInput
-from kresl_warp.evaluation.config import EvalConfig
+from kresl_warp.evaluation.config import WORLD_OWNED, EvalConfig, eval_world
 from kresl_warp.evaluation.jobs import (
     default_jobs,
     eval_units,
@@ -33,12 +34,33 @@ from kresl_warp.evaluation.jobs import (
 from kresl_warp.evaluation.plan import TIME_PER_TARGET
 
 
+EVAL_JSON_KEYS = ("meta", "terrains", "push_sweep")
+"""The top-level keys of an ``eval.json`` beside its ``config`` (results, not read back by ``--config``)."""
+
+
 def _config(ctx, config, sets, **flags):
-    """The run's EvalConfig: defaults, --config, the flags given, then --set (a key without a dot
-    is a terrain parameter, ``eval.field=value`` a field)."""
+    """The run's EvalConfig: defaults, --config (a ``config.json``, or the ``eval.json`` of an
+    earlier run), the flags given, then --set (a key without a dot is a terrain parameter,
+    ``eval.field=value`` a field, ``eval.env.section.field=value`` the evaluation world's). The
+    world's :data:`WORLD_OWNED` fields are refused: their flags set them."""
     given = {k: str(v) if isinstance(v, Path) else v for k, v in ov.explicit(ctx, **flags).items()}
-    return ov.resolve(EvalConfig(), root="eval", config=config, flags=given, sets=[s.strip() for s in sets or []],
-                      terrain_field="terrain_overrides")
+    wrap = None
+    if config is not None and isinstance(ov.peek(config, "meta"), dict):  # an eval.json
+        if not isinstance(ov.peek(config, "config"), dict):
+            raise BadInput(f"--config {config}: this eval.json records no config (an older kresl eval wrote it); "
+                           "give the config.json beside it")
+        wrap = "config"
+    cfg = ov.resolve(EvalConfig(), root="eval", config=config, flags=given, sets=[s.strip() for s in sets or []],
+                     terrain_field="terrain_overrides", wrap=wrap, ignore=EVAL_JSON_KEYS if wrap else (),
+                     derived={f"env.{k}": v for k, v in WORLD_OWNED.items()})
+    default = eval_world()
+    for names, owner, _, _ in ov.walk(default):  # only a file can get here: --set refuses these
+        source = ov.owned_by(WORLD_OWNED, names)
+        if source is not None and getattr(functools.reduce(getattr, names[:-1], cfg.env), names[-1]) != \
+                getattr(owner, names[-1]):
+            raise BadInput(f"--config {config}: env.{'.'.join(names)} follows {source} (leave it at its default "
+                           f"in the file); set {source} instead")
+    return cfg
 
 
 def _parse_list(text: str, allowed, what: str) -> list[str]:
@@ -226,7 +248,8 @@ def _run_eval(cfg, out, terrains, ctrls, pushes, together, jobs, dev, video, pus
     units = eval_units(list(terrains), ctrls, pushes, together)
     args = dict(push_stride=push_stride, episodes=episodes, attempts=attempts, time_per_target=time_per_target,
                 kernel=kernel, agent=agent if policy is not None else None, device=dev, seed=seed,
-                sets=[f"{k}={v}" for k, v in overrides.items()], together=together)
+                sets=[f"{k}={v}" for k, v in overrides.items()], together=together,
+                world=ov.diff_sets(cfg.env, eval_world(), "eval.env."))
     share = mpc_workers(units, nworkers, args)
     parts = shard_units(units, share, jobs, episodes) if episode_range is None else units
     if jobs > 1 and len(parts) > 1:
@@ -265,7 +288,7 @@ def _run_eval(cfg, out, terrains, ctrls, pushes, together, jobs, dev, video, pus
                 results = pr.evaluate_courses(terrains, ctrls, episodes=episodes, device=dev, seed=seed,
                                               time_per_target=time_per_target, kernel=prior, policy=policy,
                                               workers=nworkers, progress=progress, video_recorders=recorders,
-                                              together=together, episode_range=shard)
+                                              together=together, episode_range=shard, env_cfg=cfg.env)
             for r in results:
                 name = r["terrain"]
                 pr.save_png(pr.plot_trajectories, out / f"trajectories_{name}.png", r, terrains[name])
@@ -273,7 +296,7 @@ def _run_eval(cfg, out, terrains, ctrls, pushes, together, jobs, dev, video, pus
             if pushes:
                 sweep = pr.push_sweep(ctrls, attempts=attempts, device=dev, seed=seed, kernel=prior, policy=policy,
                                       time_per_target=time_per_target, workers=nworkers, progress=progress,
-                                      substep_stride=push_stride, together=together)
+                                      substep_stride=push_stride, together=together, env_cfg=cfg.env)
                 pr.save_png(pr.plot_push_sweep, out / "push_sweep.png", sweep)
     wall = time.time() - t0
 
@@ -290,7 +313,7 @@ def _run_eval(cfg, out, terrains, ctrls, pushes, together, jobs, dev, video, pus
         header, rows = pr.push_rows(sweep)
         _print_table(f"push sweep: success per force [N] ({attempts} attempts)", header, rows, left=1)
         md.append("\n## Push sweep (success = target reached)\n\n" + pr.markdown_table(header, rows))
-    pr.write_json(out / "eval.json", pr.json_ready(results, sweep, meta))
+    pr.write_json(out / "eval.json", pr.json_ready(results, sweep, meta, config=to_dict(cfg)))
 
     atomic_write_text(out / "eval.md", "\n".join(md))
     if video is not None and results and results[0]["controllers"] and "recorder" in next(

@@ -75,6 +75,8 @@ def unit_command(unit: tuple[str, str], args: dict, d: Path) -> list[str]:
         cmd += ["--agent", str(args["agent"])]
     for item in (args["sets"] or []) if name != "pushes" else []:
         cmd += ["--set", item]
+    for item in args.get("world") or []:  # the evaluation world's changes (eval.env...), every unit
+        cmd += ["--set", item]
     if len(unit) > 2:
         cmd += ["--episode-range", unit[2]]
     return cmd

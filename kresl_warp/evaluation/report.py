@@ -76,13 +76,16 @@ def markdown_table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def json_ready(results: list[dict], sweep: dict | None, meta: dict) -> dict:
+def json_ready(results: list[dict], sweep: dict | None, meta: dict, config: dict | None = None) -> dict:
     """``eval.json``: the results without trajectories and video recorders (results read back from
-    another ``eval.json`` pass through unchanged)."""
+    another ``eval.json`` pass through unchanged); ``config`` (optional): the run's resolved
+    :class:`~kresl_warp.evaluation.config.EvalConfig` as a plain dict, the evaluation world
+    (``config.env``) included, which ``kresl eval --config eval.json`` reads back."""
     terr = [{**{k: v for k, v in r.items() if k != "controllers"},
              "controllers": {n: {"summary": c["summary"], "episodes": c["episodes"]}
                              for n, c in r["controllers"].items()}} for r in results]
-    return {"meta": meta, "terrains": terr, "push_sweep": sweep}
+    return {"meta": meta, **({"config": config} if config is not None else {}), "terrains": terr,
+            "push_sweep": sweep}
 
 
 def plot_trajectories(result: dict, terrain, path: Path) -> None:
