@@ -427,7 +427,12 @@ class Trainer:
         t1 = time.perf_counter()
         if not bool(torch.isfinite(alg.storage.observations["policy"]).all()):
             raise RuntimeError("non-finite observations in the rollout")
+        warmup = bool(self.cfg.init_policy) and self.iteration < self.cfg.critic_warmup
+        if warmup:  # critic only: the trained actor is put back after the update
+            keep = copy.deepcopy(alg.get_policy().state_dict())
         losses = alg.update()
+        if warmup:
+            alg.get_policy().load_state_dict(keep)
         t2 = time.perf_counter()
         if not all(math.isfinite(v) for v in losses.values()):
             raise RuntimeError(f"PPO losses are not finite: {losses}")

@@ -299,6 +299,31 @@ def test_best_policy_is_the_actor_at_the_best_success_window(tmp_path):
     assert float(policy.mlp[0].bias[0].detach()) == 5.0
 
 
+def test_critic_warmup_keeps_the_initial_actor(tmp_path, kernel_file):
+    """``critic_warmup`` with ``--init``: for that many iterations every PPO update leaves the actor
+    (weights, action std, normaliser) as the policy file had it while the critic learns; the
+    next update moves the actor. Without ``--init`` the field changes nothing."""
+    from kresl_warp.train import _write_policy, build_actor
+
+    cfg = _small_config(kernel_file, iterations=3)
+    rcfg = rsl_rl_config(cfg)
+    src = _write_policy(tmp_path / "agent.pt", rcfg, build_actor(rcfg, 54, 12).state_dict(), {})
+    cfg.init_policy, cfg.critic_warmup = str(src), 2
+    init = {k: v.clone() for k, v in load_policy(src).state_dict().items()}
+    seen = []
+
+    def snapshot(trainer, row):
+        actor = trainer.alg.get_policy().state_dict()
+        critic = trainer.alg.critic.state_dict()
+        seen.append((all(torch.equal(actor[k].cpu(), init[k]) for k in init),
+                     {k: v.detach().clone() for k, v in critic.items()}))
+
+    Trainer(cfg, tmp_path / "run", NominalPrior(), on_iteration=snapshot).run()
+    assert [same for same, _ in seen] == [True, True, False]
+    first, second = seen[0][1], seen[1][1]
+    assert any(not torch.equal(first[k], second[k]) for k in first)  # the critic learned meanwhile
+
+
 def test_init_starts_the_actor_from_a_policy_file(tmp_path, kernel_file):
     """``--init``: the new run's actor gives the policy file's actions before any update (a fresh
     run's does not), the run records the file in train.json and command.txt, and a missing file, an

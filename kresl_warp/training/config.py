@@ -121,6 +121,10 @@ class TrainConfig:
     actor has this run's architecture), e.g. to train a shipped agent on under a changed command
     generator or terrain; the critic and the optimizer start fresh. Empty: a new actor (rsl-rl's
     init, last layer scaled by ``ppo.output_gain``)."""
+    critic_warmup: int = field(default=0, metadata={"ge": 0})
+    """With ``init_policy``: the first this many iterations update the fresh critic only (the actor,
+    its action std and observation normaliser are put back after each update), so that the
+    trained actor is not moved by the advantages of an untrained value function. 0: none."""
     ranks: int = 1
     """Processes training together (``--gpus N`` or ``--procs N``, see :mod:`kresl_warp.distributed`),
     each with ``env.sim.num_envs`` envs; ``total_steps`` counts the env steps of all of them."""
