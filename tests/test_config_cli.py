@@ -23,6 +23,7 @@ from kresl_warp.envs.config import ResidualEnvConfig
 from kresl_warp.kernel.fit import FitConfig
 from kresl_warp.mpc.collect import CollectConfig
 from kresl_warp.train import PAPER_ROLLOUT, PPOConfig, TrainConfig, preset_config
+from helpers import one_line_error
 
 runner = CliRunner()
 
@@ -146,13 +147,6 @@ def test_sections_are_found_by_their_own_name():
 # ----------------------------------------------------------------------------------------------
 
 
-def _one_line_error(result, *needles):
-    assert result.exit_code == 2, result.output
-    lines = [ln for ln in result.output.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error: "), result.output
-    assert "Traceback" not in result.output
-    for n in needles:
-        assert n in lines[0], (n, lines[0])
 
 
 BAD_SETS = [
@@ -179,7 +173,7 @@ def test_bad_set_is_one_line_exit_2(command, bad, tmp_path):
     fill = lambda s: s.format(sec=sec, int=int_f, float=float_f)  # noqa: E731
     item, needles = fill(bad[0]), [fill(n) for n in bad[1:]]
     r = runner.invoke(app, [command, "--set", item, "--show-config"])
-    _one_line_error(r, f"--set {item}", *needles)
+    one_line_error(r, f"--set {item}", *needles)
 
 
 @pytest.mark.parametrize("item, needle", [
@@ -199,7 +193,7 @@ def test_bad_set_is_one_line_exit_2(command, bad, tmp_path):
 ])
 def test_train_ranges_and_choices(item, needle):
     r = runner.invoke(app, ["train", "--set", item, "--show-config"])
-    _one_line_error(r, needle)
+    one_line_error(r, needle)
 
 
 def test_eval_terrain_set_keeps_working():
@@ -208,9 +202,9 @@ def test_eval_terrain_set_keeps_working():
     assert r.exit_code == 0, r.output
     cfg = json.loads(r.stdout)
     assert cfg["terrain_overrides"] == {"rise": "0.05"} and cfg["episodes"] == 4
-    _one_line_error(runner.invoke(app, ["eval", "--terrain", "stairs", "--set", "colour=red", "--show-config"]),
+    one_line_error(runner.invoke(app, ["eval", "--terrain", "stairs", "--set", "colour=red", "--show-config"]),
                     "stairs has no parameter 'colour'")
-    _one_line_error(runner.invoke(app, ["eval", "--terrain", "stairs", "--set", "rise=-1", "--show-config"]),
+    one_line_error(runner.invoke(app, ["eval", "--terrain", "stairs", "--set", "rise=-1", "--show-config"]),
                     "rise must be > 0")
 
 
@@ -224,15 +218,15 @@ def test_bad_config_files_are_one_line(tmp_path):
                          ('{"train": {"ppo": {"gamma": Infinity}}}', "ppo.gamma needs a finite number"),
                          (json.dumps({"train": {"kind": "kresl-eval"}}), "train.kind needs one of: kresl-train")):
         f.write_text(text)
-        _one_line_error(runner.invoke(app, ["train", "--config", str(f), "--show-config"]), f"--config {f}", needle)
-    _one_line_error(runner.invoke(app, ["train", "--config", str(tmp_path / "missing.json"), "--show-config"]),
+        one_line_error(runner.invoke(app, ["train", "--config", str(f), "--show-config"]), f"--config {f}", needle)
+    one_line_error(runner.invoke(app, ["train", "--config", str(tmp_path / "missing.json"), "--show-config"]),
                     "--config")
     f.write_text(json.dumps({"episodes": 0}))
-    _one_line_error(runner.invoke(app, ["eval", "--config", str(f), "--show-config"]), "eval.episodes needs")
+    one_line_error(runner.invoke(app, ["eval", "--config", str(f), "--show-config"]), "eval.episodes needs")
     f.write_text(json.dumps({"sim": {"substeps": 0}}))
-    _one_line_error(runner.invoke(app, ["collect", "--config", str(f), "--show-config"]), "sim.substeps needs")
+    one_line_error(runner.invoke(app, ["collect", "--config", str(f), "--show-config"]), "sim.substeps needs")
     f.write_text(json.dumps({"dropout": 1.0}))
-    _one_line_error(runner.invoke(app, ["fit-kernel", "--config", str(f), "--show-config"]), "fit.dropout needs")
+    one_line_error(runner.invoke(app, ["fit-kernel", "--config", str(f), "--show-config"]), "fit.dropout needs")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -295,7 +289,7 @@ def test_collect_fit_eval_show_config_layers(tmp_path):
     assert c["targets"] == 50 and c["envs"] == 4 and c["sim"]["num_envs"] == 4  # flag over file; sim follows
     assert c["sim"]["foot_friction"] == 0.6 and c["sim"]["substeps"] == 10
     assert c["sim"]["init_height"] == CollectConfig().sim.init_height and c["gait"] == CollectConfig().gait
-    _one_line_error(runner.invoke(app, ["collect", "--set", "sim.num_envs=3", "--show-config"]),
+    one_line_error(runner.invoke(app, ["collect", "--set", "sim.num_envs=3", "--show-config"]),
                     "sim.num_envs follows collect.envs")
 
     f.write_text(json.dumps({"epochs": 7, "lr": 0.01, "depth": 2}))
@@ -350,4 +344,4 @@ def test_train_from_its_written_config_gives_the_same_weights(tmp_path, kernel_f
     assert "--config" in (second / "command.txt").read_text()
     # --resume keeps the run's own settings
     r = runner.invoke(app, ["train", "--resume", "--out", str(second), "--set", "ppo.gamma=0.5"])
-    _one_line_error(r, "--resume continues with the run's own train.json")
+    one_line_error(r, "--resume continues with the run's own train.json")

@@ -14,6 +14,7 @@ from typer.testing import CliRunner
 from kresl_warp.cli.app import app
 from kresl_warp.config import CommandConfig, PDConfig, SimConfig, to_dict
 from kresl_warp.envs.config import FallConfig, RewardConfig
+from helpers import one_line_error
 
 ROOT = Path(__file__).resolve().parents[1]
 runner = CliRunner()
@@ -25,13 +26,6 @@ def _show(*args) -> dict:
     return json.loads(r.stdout)
 
 
-def _one_line_error(result, *needles):
-    assert result.exit_code == 2, result.output
-    lines = [ln for ln in result.output.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error: "), result.output
-    assert "Traceback" not in result.output
-    for n in needles:
-        assert n in lines[0], (n, lines[0])
 
 
 def test_default_world_is_the_paper_one():
@@ -71,19 +65,19 @@ def test_show_config_sets_world_fields():
     ("eval.env.push.substep_stride=5", "set --push-stride instead"),
 ])
 def test_bad_world_sets_are_one_line(item, needle):
-    _one_line_error(runner.invoke(app, ["eval", "--set", item, "--show-config"]), f"--set {item}", needle)
+    one_line_error(runner.invoke(app, ["eval", "--set", item, "--show-config"]), f"--set {item}", needle)
 
 
 def test_owned_field_in_a_config_file_is_refused(tmp_path):
     f = tmp_path / "config.json"
     f.write_text(json.dumps({"env": {"sim": {"seed": 5}}}))
     r = runner.invoke(app, ["eval", "--config", str(f), "--show-config"])
-    _one_line_error(r, f"--config {f}: env.sim.seed follows --seed", "set --seed instead")
+    one_line_error(r, f"--config {f}: env.sim.seed follows --seed", "set --seed instead")
     f.write_text(json.dumps({"env": {"command": {"k_cross": 3.0}}}))
     assert _show("--config", str(f))["env"]["command"]["k_cross"] == 3.0
     old = tmp_path / "eval.json"  # an eval.json from before the config was recorded
     old.write_text(json.dumps({"meta": {}, "terrains": [], "push_sweep": None}))
-    _one_line_error(runner.invoke(app, ["eval", "--config", str(old), "--show-config"]), "records no config")
+    one_line_error(runner.invoke(app, ["eval", "--config", str(old), "--show-config"]), "records no config")
 
 
 def test_world_set_reaches_the_run_and_eval_json_reproduces_it(tmp_path, monkeypatch):

@@ -31,6 +31,7 @@ from kresl_warp.train import (
     preset_config,
     rsl_rl_config,
 )
+from helpers import one_line_error
 
 runner = CliRunner()
 
@@ -91,16 +92,12 @@ def test_rsl_rl_builds_the_paper_networks():
 # ----------------------------------------------------------------------------------------------
 
 
-def _one_line_error(result, needle):
-    assert result.exit_code == 2, result.output
-    lines = [ln for ln in result.output.splitlines() if ln.strip()]
-    assert len(lines) == 1 and needle in lines[0], result.output
 
 
 def test_missing_kernel(tmp_path):
     out = tmp_path / "run"
     r = runner.invoke(app, ["train", "--kernel", str(tmp_path / "missing.pt"), "--device", "cpu", "--out", str(out)])
-    _one_line_error(r, "not found")
+    one_line_error(r, "not found")
     assert not out.exists()
 
 
@@ -111,7 +108,7 @@ def test_torchscript_kernel_is_refused(tmp_path):
     torch.jit.script(NominalPrior()).save(str(script))
     out = tmp_path / "run"
     r = runner.invoke(app, ["train", "--kernel", str(script), "--device", "cpu", "--out", str(out)])
-    _one_line_error(r, "is not a kresl kernel checkpoint")
+    one_line_error(r, "is not a kresl kernel checkpoint")
     assert "TorchScript" in r.output
     assert not out.exists()
 
@@ -131,7 +128,7 @@ def test_torchscript_kernel_is_refused(tmp_path):
 def test_bad_options(args, needle, tmp_path, kernel_file):
     out = tmp_path / "run"
     r = runner.invoke(app, ["train", "--kernel", str(kernel_file), "--device", "cpu", "--out", str(out), *args])
-    _one_line_error(r, needle)
+    one_line_error(r, needle)
     assert not out.exists()
 
 
@@ -143,16 +140,16 @@ def test_resume_of_a_foreign_directory(tmp_path, kernel_file):
     before = {p.name: p.read_bytes() for p in foreign.iterdir()}
     r = runner.invoke(app, ["train", "--kernel", str(kernel_file), "--device", "cpu", "--resume",
                             "--out", str(foreign)])
-    _one_line_error(r, "is not a kresl train run")
+    one_line_error(r, "is not a kresl train run")
     assert {p.name: p.read_bytes() for p in foreign.iterdir()} == before
     r = runner.invoke(app, ["train", "--device", "cpu", "--resume", "--out", str(tmp_path / "nowhere")])
-    _one_line_error(r, "does not exist")
+    one_line_error(r, "does not exist")
 
 
 def test_fresh_run_refuses_a_non_empty_directory(tmp_path, kernel_file):
     (tmp_path / "notes.txt").write_text("keep me")
     r = runner.invoke(app, ["train", "--kernel", str(kernel_file), "--device", "cpu", "--out", str(tmp_path)])
-    _one_line_error(r, "pass --resume")
+    one_line_error(r, "pass --resume")
     assert (tmp_path / "notes.txt").read_text() == "keep me"
 
 
@@ -364,5 +361,5 @@ def test_init_starts_the_actor_from_a_policy_file(tmp_path, kernel_file):
                          ([str(src), "--resume"], "not both")):
         bad = tmp_path / "bad"
         r = runner.invoke(app, [*base, "--out", str(bad), "--init", *args])
-        _one_line_error(r, needle)
+        one_line_error(r, needle)
         assert not bad.exists()
