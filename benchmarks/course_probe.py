@@ -24,8 +24,7 @@ import warp as wp
 
 from kresl_warp.analysis import quat_yaw_np
 from kresl_warp.envs.prior import load_prior
-from kresl_warp import overrides as ov
-from kresl_warp.evaluation.config import EvalConfig
+from kresl_warp.evaluation.config import world_from_sets
 from kresl_warp.evaluation.plan import protocol_plan
 from kresl_warp.evaluation.runners import CONTROLLERS, make_runner
 from kresl_warp.pretrained import agent_path, kernel_path
@@ -41,7 +40,7 @@ def probe(terrain: str, controller: str, episodes: int, seconds: float, sets: di
           agent: str, device: str, world: list[str] | None = None) -> np.ndarray:
     """Rows (T, E, 13): time, x, y, z, heading [deg], v_forward, v_left, yaw rate, cmd vx, vy, yaw rate,
     roll, pitch [deg]. ``world``: ``section.field=value`` changes of the evaluation world."""
-    env_cfg = ov.resolve(EvalConfig(), root="eval", sets=[f"eval.env.{w}" for w in world or []]).env
+    env_cfg = world_from_sets(world)
     terr = make_terrain(terrain, sets)
     plan = protocol_plan(terr, max(episodes, 4), seed=0).subset(0, episodes)
     tdev = str(wp.device_to_torch(device))

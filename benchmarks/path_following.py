@@ -1,7 +1,8 @@
 """How straight each controller walks to a target and how tight it turns around: flat ground.
 
     python benchmarks/path_following.py [--controllers mpc,kernel,kernel+agent] [--agent FILE]
-                                        [--device cpu] [--out benchmarks/results/path_following.json]
+                                        [--world section.field=value ...] [--device cpu]
+                                        [--out benchmarks/results/path_following.json]
 
 Two plans, one env per controller each (the runs are deterministic, so one is enough):
 
@@ -14,7 +15,8 @@ Two plans, one env per controller each (the runs are deterministic, so one is en
   midpoint (x = 2.5 m) on its way back, and the realised / commanded yaw rate while the command
   turns faster than 0.1 rad/s.
 
-These are the numbers behind the course failures at the U-turns (docs/results.md "Evaluation").
+``--world`` changes the evaluation world as ``kresl eval --set eval.env...`` does (e.g. another
+chase law: ``--world command.k_cross=2``). These are the numbers behind the course failures at the U-turns (docs/results.md "Evaluation").
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ import warp as wp
 from kresl_warp.analysis import quat_yaw_np
 from kresl_warp.config import atomic_write_text
 from kresl_warp.envs.prior import load_prior
+from kresl_warp.evaluation.config import world_from_sets
 from kresl_warp.evaluation.plan import EvalPlan
 from kresl_warp.evaluation.runners import make_runner
 from kresl_warp.pretrained import agent_path, kernel_path
@@ -43,10 +46,10 @@ def _plan(targets: list[tuple[float, float]]) -> EvalPlan:
     return EvalPlan(starts=np.zeros((1, 4)), targets=t, start_index=np.zeros(1, int))
 
 
-def _run(ctrl: str, plan: EvalPlan, seconds: float, prior, policy, device: str) -> np.ndarray:
+def _run(ctrl: str, plan: EvalPlan, seconds: float, prior, policy, device: str, world=None) -> np.ndarray:
     """(T, 6) rows every 0.1 s: time, x, y, yaw rate, commanded yaw rate, heading."""
     r = make_runner(ctrl, plan, "flat", None, kernel=prior, policy=policy, device=device, seed=0, workers=0,
-                    episode_s=seconds + 10.0)
+                    episode_s=seconds + 10.0, env_cfg=world)
     command = r.expert.cg.command if ctrl == "mpc" else r.env.command
     rows = []
     for k in range(int(seconds * CONTROL_HZ)):
@@ -58,15 +61,15 @@ def _run(ctrl: str, plan: EvalPlan, seconds: float, prior, policy, device: str) 
     return np.asarray(rows)
 
 
-def line(ctrl: str, prior, policy, device: str) -> dict:
-    rows = _run(ctrl, _plan([(20.0, 0.0)]), 12.0, prior, policy, device)
+def line(ctrl: str, prior, policy, device: str, world=None) -> dict:
+    rows = _run(ctrl, _plan([(20.0, 0.0)]), 12.0, prior, policy, device, world)
     return {"x_m": round(float(rows[-1, 1]), 3), "y_m": round(float(rows[-1, 2]), 3),
             "max_abs_y_m": round(float(np.abs(rows[:, 2]).max()), 3),
             "heading_deg": round(float(np.degrees(rows[-1, 5])), 2)}
 
 
-def uturn(ctrl: str, prior, policy, device: str) -> dict:
-    rows = _run(ctrl, _plan([(5.0, 0.0), (0.0, 0.0), (5.0, 0.0)]), 40.0, prior, policy, device)
+def uturn(ctrl: str, prior, policy, device: str, world=None) -> dict:
+    rows = _run(ctrl, _plan([(5.0, 0.0), (0.0, 0.0), (5.0, 0.0)]), 40.0, prior, policy, device, world)
     t, x, y, wz, cmd = rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3], rows[:, 4]
     k = int(np.argmax(x))
     back = np.flatnonzero(x[k:] < 2.5)
@@ -83,17 +86,20 @@ def main() -> None:
     ap.add_argument("--kernel", default=str(kernel_path("base")))
     ap.add_argument("--agent", default=str(agent_path()))
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--world", action="append", default=[], help="evaluation world section.field=value")
     ap.add_argument("--out", default="benchmarks/results/path_following.json")
     a = ap.parse_args()
+    world = world_from_sets(a.world)
     tdev = str(wp.device_to_torch(a.device))
     prior = load_prior(a.kernel, tdev)
     policy = load_policy(a.agent, tdev)
     out = {"command": "python benchmarks/path_following.py " + " ".join(
-        f"--{k} {v}" for k, v in (("controllers", a.controllers), ("device", a.device))), "controllers": {}}
+        f"--{k} {v}" for k, v in (("controllers", a.controllers), ("device", a.device), *(("world", w) for w in a.world))),
+        "controllers": {}}
     t0 = time.time()
     for ctrl in a.controllers.split(","):
-        out["controllers"][ctrl] = {"line": line(ctrl, prior, policy, a.device),
-                                    "uturn": uturn(ctrl, prior, policy, a.device)}
+        out["controllers"][ctrl] = {"line": line(ctrl, prior, policy, a.device, world),
+                                    "uturn": uturn(ctrl, prior, policy, a.device, world)}
         print(ctrl, json.dumps(out["controllers"][ctrl]), flush=True)
     out["wall_s"] = round(time.time() - t0, 1)
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)

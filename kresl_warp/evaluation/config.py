@@ -86,3 +86,14 @@ class EvalConfig:
     command generator, fall test and reward too). ``--set eval.env.command.k_cross=2``,
     ``eval.env.fall.min_height=0.1``, ``eval.env.sim.foot_friction=0.6``, ...; the
     :data:`WORLD_OWNED` fields come from the flags."""
+
+
+def world_from_sets(items: list[str] | None) -> ResidualEnvConfig:
+    """The evaluation world (:func:`eval_world`) with ``section.field=value`` changes, checked as
+    ``kresl eval --set eval.env.section.field=value`` checks them (for the scripts under
+    ``benchmarks/`` that build runners themselves)."""
+    from kresl_warp import overrides as ov
+
+    cfg = ov.resolve(EvalConfig(), root="eval", sets=[f"eval.env.{s.strip()}" for s in items or []],
+                     derived={f"env.{k}": v for k, v in WORLD_OWNED.items()})
+    return cfg.env
