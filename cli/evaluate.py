@@ -22,7 +22,7 @@ from kresl_warp import overrides as ov
 from kresl_warp.cli.common import check_device, fail, interrupted
 from kresl_warp.config import atomic_write_text, save_config, to_dict
 from kresl_warp.errors import BadInput
-from kresl_warp.evaluation.config import WORLD_OWNED, EvalConfig, eval_world
+from kresl_warp.evaluation.config import WORLD_DERIVED, WORLD_OWNED, EvalConfig, eval_world
 from kresl_warp.evaluation.jobs import (
     default_jobs,
     eval_units,
@@ -52,7 +52,7 @@ def _config(ctx, config, sets, **flags):
         wrap = "config"
     cfg = ov.resolve(EvalConfig(), root="eval", config=config, flags=given, sets=[s.strip() for s in sets or []],
                      terrain_field="terrain_overrides", wrap=wrap, ignore=EVAL_JSON_KEYS if wrap else (),
-                     derived={f"env.{k}": v for k, v in WORLD_OWNED.items()})
+                     derived=WORLD_DERIVED)
     default = eval_world()
     for names, owner, _, _ in ov.walk(default):  # only a file can get here: --set refuses these
         source = ov.owned_by(WORLD_OWNED, names)

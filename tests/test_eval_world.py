@@ -145,7 +145,7 @@ def test_changed_world_fields_pass_on_as_sets_exactly():
     """What a ``--jobs`` part is given: the ``--set`` items of every changed field, which resolve
     back to the very same world (floats to the bit, tuples, none, booleans, strings)."""
     from kresl_warp import overrides as ov
-    from kresl_warp.evaluation.config import WORLD_OWNED, EvalConfig, eval_world
+    from kresl_warp.evaluation.config import WORLD_DERIVED, EvalConfig, eval_world
 
     cfg = eval_world()
     assert ov.diff_sets(cfg, eval_world(), "eval.env.") == []
@@ -154,5 +154,5 @@ def test_changed_world_fields_pass_on_as_sets_exactly():
     items = ov.diff_sets(cfg, eval_world(), "eval.env.")
     assert len(items) == 6
     back = ov.resolve(EvalConfig(), root="eval", sets=items,
-                      derived={f"env.{k}": v for k, v in WORLD_OWNED.items()}).env
+                      derived=WORLD_DERIVED).env
     assert back == cfg

@@ -45,6 +45,10 @@ device, seed, terrain, episode length; random pushes stay off, the sweep pushes 
 ``--push-stride``) -> the flags that set them; ``--set`` refuses them (see
 :func:`kresl_warp.overrides.resolve`'s ``derived``)."""
 
+WORLD_DERIVED = {f"env.{k}": v for k, v in WORLD_OWNED.items()}
+""":data:`WORLD_OWNED` as paths of :class:`EvalConfig`, the ``derived`` of its
+:func:`~kresl_warp.overrides.resolve`."""
+
 
 @dataclass
 class EvalConfig:
@@ -95,5 +99,5 @@ def world_from_sets(items: list[str] | None) -> ResidualEnvConfig:
     from kresl_warp import overrides as ov
 
     cfg = ov.resolve(EvalConfig(), root="eval", sets=[f"eval.env.{s.strip()}" for s in items or []],
-                     derived={f"env.{k}": v for k, v in WORLD_OWNED.items()})
+                     derived=WORLD_DERIVED)
     return cfg.env
