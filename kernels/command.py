@@ -19,7 +19,10 @@ left normal ``n``:
     yaw_rate* = sign(e) * min(k_yaw |e|,  sqrt(2 b |e|),  yaw_rate_max)
     u         = min(k_vx d, vx_max, sqrt(arrive_speed^2 + 2 a (d - d_min)))
                 * clamp(1 - |e| / turn_angle, 0, 1)
-    vx*       = u cos e,   vy* = clamp(k_vy u sin e, +-vy_max)
+    vx*       = clamp(u cos e + f s_x, +-vx_max),   vy* = clamp(k_vy u sin e + f s_y, +-vy_max)
+
+where ``s = clamp(-k_side x, +-side_max) n`` (heading frame) is the side-step (``k_side`` 3 /s, at
+most 0.2 m/s) and ``f = clamp(1 - u / side_fade, 0, 1)`` fades it out with speed (``side_fade`` 0.75 m/s).
 
 * *Line following*: the planar velocity points along the aim, which is the bearing to the target
   tilted back toward the line (``k_cross`` 1/m: 0.5 /s at full speed); a base whose heading lags
@@ -29,6 +32,10 @@ left normal ``n``:
   ``d_min``: the robot arrives slowly enough to turn round instead of overshooting by a metre.
 * *Turning in place*: the speed fades to zero as the heading error reaches ``turn_angle`` (45 deg);
   beyond it the robot turns on the spot toward a target behind or beside it.
+* *Side-step*: a velocity along the line's normal that acts when the robot is slow, so a robot
+  turning on the spot at a U-turn (where the aim tilt has no speed to act on) holds the line too,
+  and sets off on it toward the next obstacle. It fades out as the speed grows (``side_fade``):
+  the aim tilt and the side-step together overshoot through the command's rate limit.
 * *Yaw brake*: the yaw rate can only ramp at 0.1 rad/s^2, so away from the goal heading it is
   capped by the braking law ``sqrt(2 b |e|)`` with ``b = yaw_brake x`` the ramp rate: the rate can
   always be brought to zero by the time the heading error closes (``yaw_brake`` 1 uses the whole
@@ -98,6 +105,12 @@ class CommandParams:
     """Aim tilt per metre of cross-track error [1/m]."""
     cross_max: float
     """Largest aim tilt (tangent)."""
+    k_side: float
+    """Side-step speed per metre of cross-track error [1/s]."""
+    side_max: float
+    """Largest side-step speed [m/s]."""
+    side_fade: float
+    """Chase speed at which the side-step has faded to zero [m/s] (0: no fading)."""
 
 
 def command_params(cfg: CommandConfig | None = None, control_dt: float = 0.005) -> CommandParams:
@@ -195,9 +208,10 @@ def rate_limit(current: float, desired: float, max_delta: float) -> float:
 
 
 @wp.func
-def chase_command(px: float, py: float, tx: float, ty: float, p: CommandParams) -> wp.vec3:
+def chase_command(px: float, py: float, tx: float, ty: float, sx: float, sy: float, p: CommandParams) -> wp.vec3:
     """Desired ``(vx, vy, yaw_rate)`` toward a target at ``(px, py)`` in the heading frame, with the
-    cross-track tilt ``(tx, ty)`` (heading frame) added to the aim (see the module docstring)."""
+    cross-track tilt ``(tx, ty)`` added to the aim and the side-step ``(sx, sy)`` to the velocity
+    (both heading frame; see the module docstring)."""
     d = wp.sqrt(px * px + py * py)
     ax = tx
     ay = ty
@@ -211,26 +225,36 @@ def chase_command(px: float, py: float, tx: float, ty: float, p: CommandParams) 
         wz = -wz
     brake = wp.sqrt(p.arrive_speed * p.arrive_speed + 2.0 * p.arrive_decel * wp.max(d - p.d_min, 0.0))
     u = wp.min(wp.min(p.k_vx * d, p.vx_max), brake) * wp.clamp(1.0 - ae / p.turn_angle, 0.0, 1.0)
-    vx = u * wp.cos(e)
-    vy = wp.clamp(p.k_vy * u * wp.sin(e), -p.vy_max, p.vy_max)
+    fade = float(1.0)
+    if p.side_fade > 0.0:
+        fade = wp.clamp(1.0 - u / p.side_fade, 0.0, 1.0)
+    vx = wp.clamp(u * wp.cos(e) + fade * sx, -p.vx_max, p.vx_max)
+    vy = wp.clamp(p.k_vy * u * wp.sin(e) + fade * sy, -p.vy_max, p.vy_max)
     return wp.vec3(vx, vy, wz)
 
 
 @wp.func
-def cross_track_tilt(bx: float, by: float, sx: float, sy: float, gx: float, gy: float, p: CommandParams) -> wp.vec2:
-    """World-frame aim tilt back onto the line from ``(sx, sy)`` to ``(gx, gy)`` for a base at
-    ``(bx, by)``: ``clamp(-k_cross x, +-cross_max) n`` with ``x`` the signed distance from the line
-    (left of it positive) and ``n`` its left normal; zero for a degenerate line."""
+def line_offset(bx: float, by: float, sx: float, sy: float, gx: float, gy: float) -> wp.vec3:
+    """``(x, n_x, n_y)`` for a base at ``(bx, by)`` and the line from ``(sx, sy)`` to ``(gx, gy)``:
+    its signed distance ``x`` from the line (left of it positive) and the line's left normal ``n``
+    (world frame); all zero for a degenerate line."""
     lx = gx - sx
     ly = gy - sy
     length = wp.sqrt(lx * lx + ly * ly)
     if length < 1.0e-6:
-        return wp.vec2(0.0, 0.0)
+        return wp.vec3(0.0, 0.0, 0.0)
     nx = -ly / length
     ny = lx / length
-    x = nx * (bx - sx) + ny * (by - sy)
-    k = wp.clamp(-p.k_cross * x, -p.cross_max, p.cross_max)
-    return wp.vec2(k * nx, k * ny)
+    return wp.vec3(nx * (bx - sx) + ny * (by - sy), nx, ny)
+
+
+@wp.func
+def toward_line(offset: wp.vec3, gain: float, limit: float) -> wp.vec2:
+    """``clamp(-gain x, +-limit) n`` for ``offset = (x, n_x, n_y)`` of :func:`line_offset`: the
+    cross-track aim tilt (``k_cross``, ``cross_max``) or side-step velocity (``k_side``, ``side_max``),
+    world frame."""
+    k = wp.clamp(-gain * offset[0], -limit, limit)
+    return wp.vec2(k * offset[1], k * offset[2])
 
 
 @wp.func
@@ -308,9 +332,12 @@ def command_step(
     if k == 0:
         yaw = quat_yaw(_base_quat(base_quat, i))
         local = to_heading_frame(dx, dy, yaw)
-        tilt = cross_track_tilt(xy[0], xy[1], line[i, 0], line[i, 1], gx, gy, params)
+        offset = line_offset(xy[0], xy[1], line[i, 0], line[i, 1], gx, gy)
+        tilt = toward_line(offset, params.k_cross, params.cross_max)
         tilt = to_heading_frame(tilt[0], tilt[1], yaw)
-        des = chase_command(local[0], local[1], tilt[0], tilt[1], params)
+        side = toward_line(offset, params.k_side, params.side_max)
+        side = to_heading_frame(side[0], side[1], yaw)
+        des = chase_command(local[0], local[1], tilt[0], tilt[1], side[0], side[1], params)
         command[i, 0] = rate_limit(command[i, 0], des[0], params.max_delta)
         command[i, 1] = rate_limit(command[i, 1], des[1], params.max_delta)
         command[i, 2] = rate_limit(command[i, 2], des[2], params.max_delta)

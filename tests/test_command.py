@@ -37,7 +37,7 @@ def _p(params):
     return {k: getattr(params, k) for k in (
         "decimation", "max_delta", "vx_max", "vy_max", "yaw_rate_max", "d_min",
         "k_yaw", "yaw_brake", "k_vx", "k_vy", "arrive_speed", "arrive_decel", "turn_angle",
-        "k_cross", "cross_max")}
+        "k_cross", "cross_max", "k_side", "side_max", "side_fade")}
 
 
 def yaw_np(q):
@@ -45,9 +45,9 @@ def yaw_np(q):
     return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
-def chase_np(px, py, tx, ty, p):
-    """Desired (vx, vy, yaw_rate) (N, 3) for targets at (px, py) and aim tilts (tx, ty), both in
-    the heading frame."""
+def chase_np(px, py, tx, ty, p, sx=0.0, sy=0.0):
+    """Desired (vx, vy, yaw_rate) (N, 3) for targets at (px, py), aim tilts (tx, ty) and side-steps
+    (sx, sy), all in the heading frame."""
     d = np.hypot(px, py)
     safe = np.where(d > 0, d, 1.0)
     ax = tx + np.where(d > 0, px / safe, 0.0)
@@ -59,8 +59,9 @@ def chase_np(px, py, tx, ty, p):
     brake = np.sqrt(p["arrive_speed"] ** 2 + 2 * p["arrive_decel"] * np.maximum(d - p["d_min"], 0.0))
     u = np.minimum.reduce([p["k_vx"] * d, np.full_like(d, p["vx_max"]), brake])
     u = u * np.clip(1.0 - ae / p["turn_angle"], 0.0, 1.0)
-    vx = u * np.cos(e)
-    vy = np.clip(p["k_vy"] * u * np.sin(e), -p["vy_max"], p["vy_max"])
+    f = np.clip(1.0 - u / p["side_fade"], 0.0, 1.0) if p["side_fade"] > 0 else 1.0
+    vx = np.clip(u * np.cos(e) + f * sx, -p["vx_max"], p["vx_max"])
+    vy = np.clip(p["k_vy"] * u * np.sin(e) + f * sy, -p["vy_max"], p["vy_max"])
     return np.stack([vx, vy, wz], 1)
 
 
@@ -76,14 +77,15 @@ def line_np(xy, target, line):
     return line
 
 
-def tilt_np(xy, line, p):
-    """World-frame aim tilt back onto the line (N, 2)."""
+def tilt_np(xy, line, p, gain="k_cross", limit="cross_max"):
+    """World-frame aim tilt back onto the line (N, 2) (with ``k_side``/``side_max``: the side-step
+    velocity)."""
     lvec = line[:, 2:4] - line[:, 0:2]
     length = np.hypot(*lvec.T)
     ok = length >= 1e-6
     n = np.stack([-lvec[:, 1], lvec[:, 0]], 1) / np.where(ok, length, 1.0)[:, None]
     x = np.sum(n * (xy - line[:, 0:2]), axis=1)
-    k = np.clip(-p["k_cross"] * x, -p["cross_max"], p["cross_max"])
+    k = np.clip(-p[gain] * x, -p[limit], p[limit])
     return np.where(ok[:, None], k[:, None] * n, 0.0)
 
 
@@ -105,7 +107,8 @@ def step_np(pos, quat, target, cmd, phase, line, p):
     yaw = yaw_np(quat)
     px, py = to_heading_np(target - xy, yaw)
     tx, ty = to_heading_np(tilt_np(xy, line, p), yaw)
-    new = rate_limit_np(cmd, chase_np(px, py, tx, ty, p), p["max_delta"])
+    sx, sy = to_heading_np(tilt_np(xy, line, p, "k_side", "side_max"), yaw)
+    new = rate_limit_np(cmd, chase_np(px, py, tx, ty, p, sx, sy), p["max_delta"])
     new = np.where((phase == 0)[:, None], new, cmd)
     return new, (phase + 1) % p["decimation"], line, d, (d <= p["d_min"]).astype(np.int32)
 
@@ -146,9 +149,9 @@ def sample_targets(pose_np, mask, seed, count, target, device):
 class Batch:
     """Device arrays of the command generator for n envs with planar poses kept in NumPy."""
 
-    def __init__(self, n, device, pos, yaw, target=None, cmd=None, seed=0):
+    def __init__(self, n, device, pos, yaw, target=None, cmd=None, seed=0, cfg=CFG):
         self.n, self.device, self.seed = n, device, seed
-        self.params = command_params(CFG, control_dt=DT)
+        self.params = command_params(cfg, control_dt=DT)
         self.xy = np.array(pos, np.float64)
         self.yaw = np.array(yaw, np.float64)
         self.pos = wp.zeros((n, 3), dtype=float, device=device)
@@ -223,7 +226,9 @@ def test_params_from_config():
         command_params(CommandConfig(rate_hz=30.0), control_dt=DT)
 
 
-def test_matches_numpy_twin(device):
+@pytest.mark.parametrize("cfg", [CFG, CommandConfig(k_side=0.0), CommandConfig(k_side=5.0, side_max=0.15, side_fade=0.0)],
+                         ids=["default", "no-side-step", "side-step-unfaded"])
+def test_matches_numpy_twin(device, cfg):
     rng = np.random.default_rng(0)
     n = 4000
     pos = rng.uniform(-5, 5, (n, 3))
@@ -250,7 +255,7 @@ def test_matches_numpy_twin(device):
     pos, quat, target, cmd, phase, line = (a[keep] for a in (pos, quat, target, cmd, phase, line))
     n = len(pos)
 
-    params = command_params(CFG, control_dt=DT)
+    params = command_params(cfg, control_dt=DT)
 
     def arr(a, dtype=float):
         np_dtype = np.float32 if dtype is float else np.int32
@@ -335,8 +340,9 @@ def test_clamps_and_rate_limit_random_run(device):
     """6 000 steps in which the base teleports to a random pose with a new random target after
     random holds of 1 to 1 200 steps: the command never leaves its clamps, never moves by more than
     max_delta per update, never changes between updates, and covers the range: vy nears the most
-    the law asks for both ways, vx nears its clamp (it is never negative), the yaw rate nears min(braking cap
-    sqrt(2 yaw_brake pi), pi/4 clamp) both ways."""
+    the law asks for both ways, vx nears its clamp (it is negative only by the side-step, at most
+    side_max, toward a line behind the base), the yaw rate nears min(braking cap sqrt(2 yaw_brake
+    pi), pi/4 clamp) both ways."""
     rng = np.random.default_rng(3)
     n = 256
     b = Batch(n, device, np.zeros((n, 2)), np.zeros(n))
@@ -363,10 +369,11 @@ def test_clamps_and_rate_limit_random_run(device):
         lo = np.minimum(lo, cmd.min(axis=0))
         prev = cmd
     cap = min(math.sqrt(2.0 * b.params.yaw_brake * math.pi), CFG.yaw_rate_max)
-    assert lo[0] >= 0.0 and hi[0] > 0.8 * CFG.vx_max, (lo, hi)
-    # vy's reach is the law's: the speed fades to 0 at turn_angle, so |vy| <= max_e vx_max (1 - e/turn) sin e
+    assert lo[0] >= -CFG.side_max - EPS and hi[0] > 0.8 * CFG.vx_max, (lo, hi)
+    # vy's reach is the law's: the speed fades to 0 at turn_angle, so |vy| <= max_e vx_max (1 - e/turn) sin e,
+    # plus the side-step
     e = np.linspace(0.0, CFG.turn_angle, 2001)
-    vy_top = min(CFG.vy_max, float(np.max(CFG.vx_max * (1 - e / CFG.turn_angle) * np.sin(e))))
+    vy_top = min(CFG.vy_max, float(np.max(CFG.vx_max * (1 - e / CFG.turn_angle) * np.sin(e))) + CFG.side_max)
     assert hi[1] > 0.9 * vy_top and lo[1] < -0.9 * vy_top, (lo, hi, vy_top)
     assert hi[2] > 0.9 * cap and lo[2] < -0.9 * cap, (lo, hi, cap)
 
@@ -465,11 +472,47 @@ def test_arrives_slowly_and_turns_round_tightly(device):
     assert abs(ys[mid]) < 0.05, ys[mid]
 
 
+def test_side_step_holds_the_line_through_a_turn_on_the_spot(device):
+    """A base that slides sideways while it turns (its world velocity gains 0.05 m/s along +y per
+    rad/s of yaw rate, as a trotting robot's turn on the spot does) walks to a target 5 m ahead and
+    back. Without the side-step the turn at the far target carries it off the line (the aim tilt
+    needs speed to act, and there is none while it turns); with ``k_side`` it stays within
+    ``slide / k_side`` of the line through the turn and is back on it before the start."""
+    plan = np.array([[5.0, 0.0], [0.0, 0.0]])
+    slide = 0.05
+    worst = {}
+    for k_side in (0.0, 3.0):
+        cfg = dataclasses.replace(CFG, k_side=k_side, side_max=0.15)
+        b = Batch(1, device, np.zeros((1, 2)), np.zeros(1), target=plan[:1], cfg=cfg)
+        k_target, ys, turned = 0, [], None
+        for k in range(int(120.0 / DT)):
+            b.command_step()
+            if b.reached.numpy()[0]:
+                k_target += 1
+                if k_target == len(plan):
+                    break
+                b.target.assign(plan[k_target:k_target + 1].astype(np.float32))
+                b.command_step()
+                turned = len(ys)
+            cmd = b.command.numpy().astype(np.float64)
+            b.integrate(cmd)
+            b.xy[0, 1] += DT * slide * abs(cmd[0, 2])
+            b.push_pose()
+            ys.append(b.xy[0, 1])
+        assert k_target == len(plan), f"k_side={k_side}: did not reach every target"
+        ys = np.abs(np.array(ys[turned:]))
+        worst[k_side] = (ys.max(), ys[-1])
+    assert worst[0.0][0] > 0.1, worst  # the slide alone: 0.05 m per rad turned, 0.16 m for pi
+    assert worst[3.0][0] < slide * CFG.yaw_rate_max / 3.0 + 0.03, worst
+    assert worst[3.0][1] < 0.02, worst
+
+
 @pytest.mark.parametrize("drift", [0.03, -0.05])
 def test_cross_track_feedback_holds_the_line(device, drift):
     """A base that crabs sideways (its lateral velocity is the command plus ``drift`` m/s, as a
     policy with a lateral bias does) and a base pushed 0.6 m off its line both walk back onto the
-    straight line to a target 20 m ahead: the offset settles within drift / (k_cross v) of it."""
+    straight line to a target 20 m ahead: the offset settles within drift / (k_cross v) of it, and
+    the pushed one does not swing through the line."""
     n = 2
     b = Batch(n, device, np.zeros((n, 2)), np.zeros(n), target=np.tile([20.0, 0.0], (n, 1)))
     ys = []
@@ -489,6 +532,8 @@ def test_cross_track_feedback_holds_the_line(device, drift):
     bound = abs(drift) / (CFG.k_cross * CFG.vx_max)
     assert np.abs(ys[after:, 0]).max() < 1.5 * bound + 0.01, (np.abs(ys[after:, 0]).max(), bound)
     assert abs(ys[int(20.0 / DT), 1]) < 0.1 and abs(ys[-1, 1]) < 0.03
+    # and without swinging through: the side-step fades out at speed (unfaded it overshoots 0.22 m)
+    assert ys[int(10.0 / DT):, 1].min() > -0.05, ys[int(10.0 / DT):, 1].min()
 
 
 @pytest.mark.parametrize("bias", [0.01, -0.02])
