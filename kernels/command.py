@@ -22,7 +22,8 @@ left normal ``n``:
     vx*       = clamp(u cos e + f s_x, +-vx_max),   vy* = clamp(k_vy u sin e + f s_y, +-vy_max)
 
 where ``s = clamp(-k_side x, +-side_max) n`` (heading frame) is the side-step (``k_side`` 3 /s, at
-most 0.2 m/s) and ``f = clamp(1 - u / side_fade, 0, 1)`` fades it out with speed (``side_fade`` 0.75 m/s).
+most 0.2 m/s) and ``f = clamp(1 - u / side_fade, 0, 1)`` fades it out with speed (``side_fade``
+0.75 m/s).
 
 * *Line following*: the planar velocity points along the aim, which is the bearing to the target
   tilted back toward the line (``k_cross`` 1/m: 0.5 /s at full speed); a base whose heading lags
@@ -208,7 +209,9 @@ def rate_limit(current: float, desired: float, max_delta: float) -> float:
 
 
 @wp.func
-def chase_command(px: float, py: float, tx: float, ty: float, sx: float, sy: float, p: CommandParams) -> wp.vec3:
+def chase_command(
+    px: float, py: float, tx: float, ty: float, sx: float, sy: float, p: CommandParams
+) -> wp.vec3:
     """Desired ``(vx, vy, yaw_rate)`` toward a target at ``(px, py)`` in the heading frame, with the
     cross-track tilt ``(tx, ty)`` added to the aim and the side-step ``(sx, sy)`` to the velocity
     (both heading frame; see the module docstring)."""
