@@ -139,13 +139,13 @@ class CommandConfig:
     full speed)."""
     cross_max: float = 0.5
     """Largest cross-track tilt of the aim (tangent of its angle, 0.5 ~ 27 deg)."""
-    k_side: float = 3.0
+    k_side: float = field(default=3.0, metadata={"ge": 0})
     """Side-step onto the line: a planar velocity ``clamp(-k_side x, +-side_max)`` along the line's
     normal is added to the command [1/s], so a robot turning on the spot (where the aim tilt has no
     speed to act on) also holds the line. 0: off (the aim tilt alone)."""
-    side_max: float = 0.2
+    side_max: float = field(default=0.2, metadata={"ge": 0})
     """Largest side-step speed [m/s]."""
-    side_fade: float = 0.75
+    side_fade: float = field(default=0.75, metadata={"ge": 0})
     """The side-step fades linearly to zero as the chase speed ``u`` grows to this speed [m/s], so
     at speed the aim tilt alone steers back (the two together overshoot through the command's rate
     limit); 0: no fading."""

@@ -77,9 +77,9 @@ def line_np(xy, target, line):
     return line
 
 
-def tilt_np(xy, line, p, gain="k_cross", limit="cross_max"):
-    """World-frame aim tilt back onto the line (N, 2) (with ``k_side``/``side_max``: the side-step
-    velocity)."""
+def toward_line_np(xy, line, p, gain="k_cross", limit="cross_max"):
+    """World-frame ``clamp(-gain x, +-limit) n`` back onto the line (N, 2): the aim tilt, or with
+    ``k_side``/``side_max`` the side-step velocity (the kernel's ``toward_line``)."""
     lvec = line[:, 2:4] - line[:, 0:2]
     length = np.hypot(*lvec.T)
     ok = length >= 1e-6
@@ -106,8 +106,8 @@ def step_np(pos, quat, target, cmd, phase, line, p):
     d = np.hypot(*(target - xy).T)
     yaw = yaw_np(quat)
     px, py = to_heading_np(target - xy, yaw)
-    tx, ty = to_heading_np(tilt_np(xy, line, p), yaw)
-    sx, sy = to_heading_np(tilt_np(xy, line, p, "k_side", "side_max"), yaw)
+    tx, ty = to_heading_np(toward_line_np(xy, line, p), yaw)
+    sx, sy = to_heading_np(toward_line_np(xy, line, p, "k_side", "side_max"), yaw)
     new = rate_limit_np(cmd, chase_np(px, py, tx, ty, p, sx, sy), p["max_delta"])
     new = np.where((phase == 0)[:, None], new, cmd)
     return new, (phase + 1) % p["decimation"], line, d, (d <= p["d_min"]).astype(np.int32)
@@ -248,7 +248,7 @@ def test_matches_numpy_twin(device, cfg):
     # Keep clear of the +-pi aim cut, where float32 and float64 may pick opposite turns.
     yaw = yaw_np(quat)
     lref = line_np(pos[:, :2], target, line)
-    aim = (target - pos[:, :2]) / np.hypot(*(target - pos[:, :2]).T)[:, None] + tilt_np(pos[:, :2], lref, P_DEFAULT)
+    aim = (target - pos[:, :2]) / np.hypot(*(target - pos[:, :2]).T)[:, None] + toward_line_np(pos[:, :2], lref, P_DEFAULT)
     b = np.arctan2(aim[:, 1], aim[:, 0]) - yaw
     e = np.arctan2(np.sin(b), np.cos(b))
     keep = np.abs(np.abs(e) - math.pi) > 1e-3

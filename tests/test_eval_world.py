@@ -63,6 +63,9 @@ def test_show_config_sets_world_fields():
     ("eval.env.push.enabled=true", "set --pushes and --push-stride instead"),
     ("eval.env.push.force=400,500", "set --pushes and --push-stride instead"),
     ("eval.env.push.substep_stride=5", "set --push-stride instead"),
+    # chase-law ranges
+    ("command.side_max=-1", "needs a finite number >= 0"),
+    ("command.k_side=nan", "needs a finite number >= 0"),
 ])
 def test_bad_world_sets_are_one_line(item, needle):
     one_line_error(runner.invoke(app, ["eval", "--set", item, "--show-config"]), f"--set {item}", needle)
