@@ -44,7 +44,7 @@ from kresl_warp.kernels import command as cmd_k
 from kresl_warp.kernels import gait as gait_k
 from kresl_warp.kernels.ik import leg_ik
 from kresl_warp.kernels.lpf import lpf_reset, lpf_update
-from kresl_warp.kernels.mlp import dense_kernel, denormalise_kernel, normalise_kernel
+from kresl_warp.kernels.mlp import denormalise_kernel, launch_dense, normalise_kernel
 from kresl_warp.kernels.targets import UNBOUNDED, plan_target_kernel, target_kernel
 
 _VARIANT_CODE = {"base": 0, "ind": 1, "ext": 2}
@@ -199,12 +199,13 @@ class WarpMLP:
         self.rows = rows
         linears = [m for m in model.net if isinstance(m, torch.nn.Linear)]
         to = lambda t: wp.array(t.detach().cpu().numpy().astype(np.float32), dtype=float, device=device)  # noqa: E731
-        self.weights = [to(m.weight) for m in linears]
-        self.biases = [to(m.bias) for m in linears]
+        self.weights = [to(m.weight.T.contiguous()) for m in linears]
+        """Layer weights, transposed: (in, out)."""
+        self.biases = [to(m.bias.reshape(1, -1)) for m in linears]
         self.in_mean, self.in_std = to(model.in_mean), to(model.in_std)
         self.out_mean, self.out_std = to(model.out_mean), to(model.out_std)
         self.x = wp.zeros((rows, model.in_dim), dtype=float, device=device)
-        self.h = [wp.zeros((rows, w.shape[0]), dtype=float, device=device) for w in self.weights]
+        self.h = [wp.zeros((rows, w.shape[1]), dtype=float, device=device) for w in self.weights]
         self.y = wp.zeros((rows, model.out_dim), dtype=float, device=device)
 
     def launch(self, rows_in: wp.array) -> wp.array:
@@ -215,8 +216,7 @@ class WarpMLP:
         x = self.x
         last = len(self.weights) - 1
         for k, (w, b) in enumerate(zip(self.weights, self.biases)):
-            wp.launch(dense_kernel, dim=(self.rows, w.shape[0]), inputs=[x, w, b, 0 if k == last else 1],
-                      outputs=[self.h[k]], device=d)
+            launch_dense(x, w, b, k != last, self.h[k])
             x = self.h[k]
         wp.launch(denormalise_kernel, dim=self.y.shape, inputs=[x, self.out_mean, self.out_std], outputs=[self.y],
                   device=d)

@@ -14,9 +14,9 @@ from kresl_warp.kinematics import foot_positions
 from kresl_warp.sim import World
 
 
-def _random_kernel(variant: str, seed: int = 0) -> KernelMLP:
+def _random_kernel(variant: str, seed: int = 0, hidden: int = 32, depth: int = 2) -> KernelMLP:
     torch.manual_seed(seed)
-    model = KernelMLP(variant, hidden=32, depth=2)
+    model = KernelMLP(variant, hidden=hidden, depth=depth)
     with torch.no_grad():
         model.in_mean.uniform_(-0.1, 0.1)
         model.in_std.uniform_(0.5, 2.0)
@@ -27,10 +27,12 @@ def _random_kernel(variant: str, seed: int = 0) -> KernelMLP:
     return model.eval()
 
 
-@pytest.mark.parametrize("variant", ["base", "ind", "ext"])
-def test_warp_mlp_matches_torch(variant, device):
-    n = 5
-    model = _random_kernel(variant)
+@pytest.mark.parametrize(("variant", "n", "hidden"),
+                         [("base", 5, 32), ("ind", 5, 32), ("ext", 5, 32), ("base", 70, 100), ("ind", 17, 72)])
+def test_warp_mlp_matches_torch(variant, n, hidden, device):
+    """Batches and widths off the tiles' sizes (70 rows: the 32-row tiles, 68 of ind; 100 and 72 hidden
+    units: partial 32-wide input slices and 64-wide output blocks) give torch's forward too."""
+    model = _random_kernel(variant, hidden=hidden, depth=2 if hidden == 32 else 3)
     world = World(SimConfig(num_envs=n, device=device))
     ctrl = KernelController(world, model, gait="trot")
     rng = np.random.default_rng(1)
