@@ -11,7 +11,8 @@ command generator          :meth:`CommandGait.launch` (``kernels/command.py``), 
                            (``kernels/targets.py``)
 gait generator             :meth:`CommandGait.launch` (``kernels/gait.py``)
 kernel                     :class:`KernelEvaluator` (the frozen MLP in Warp,
-                           ``kernels/mlp.py``), or the torch prior of the residual env
+                           ``kernels/mlp.py``; or the stand-in ``NominalPrior``'s Warp
+                           twin), for every controller that has a kernel
 residual (+ LPF)           :meth:`Pipeline.act` (``kernels/lpf.py``): the agent's actions,
                            scaled, clipped and filtered, added to the kernel's foot targets
 IK -> PD targets           :meth:`Pipeline.act` (``kernels/ik.py``) into ``world.q_target``;
@@ -27,10 +28,10 @@ kernel, the residual and IK. Who calls which stage when:
 * kernel controller (:class:`~kresl_warp.kernel.controller.KernelController`): all of
   :meth:`Pipeline.launch` in the World's control hook, i.e. at the start of the captured step;
 * residual env (:class:`~kresl_warp.envs.residual.ResidualEnv`): the policy needs the command
-  in its observation before it acts, so :meth:`CommandGait.launch` runs at the end of the
-  previous ``step`` (after resets, on the same state the next step starts from, so the values
-  are those a launch at the start would compute), the kernel prior then the policy run, and
-  :meth:`Pipeline.act` is the World's control hook;
+  in its observation before it acts, so :meth:`Pipeline.head` and :meth:`Pipeline.evaluate_kernel`
+  run at the end of the previous ``step``, in its captured post step (after resets, on the same
+  state the next step starts from, so the values are those a launch at the start would
+  compute); the policy then acts and :meth:`Pipeline.act` is the World's control hook;
 * MPC expert: :meth:`CommandGait.launch` in its pre-step graph, its own swing/stance hook.
 """
 
@@ -40,6 +41,7 @@ import numpy as np
 import warp as wp
 
 from kresl_warp.config import NUM_JOINTS, RIDE_HEIGHT, STEP_HEIGHT, TARGET_DISTANCE, CommandConfig, GaitParams
+from kresl_warp.errors import BadInput
 from kresl_warp.kernels import command as cmd_k
 from kresl_warp.kernels import gait as gait_k
 from kresl_warp.kernels.ik import leg_ik
@@ -223,22 +225,60 @@ class WarpMLP:
         return self.y
 
 
+IN_GRAPH_KERNELS = "fit-kernel checkpoints (KernelMLP) or NominalPrior"
+"""The kernels :class:`KernelEvaluator` evaluates in Warp (the BadInput message names them)."""
+
+
+def kernel_kind(model) -> str:
+    """``"mlp"`` for a :class:`~kresl_warp.kernel.model.KernelMLP`, ``"nominal"`` for the stand-in
+    :class:`~kresl_warp.envs.prior.NominalPrior`; any other module raises :class:`BadInput` (one
+    line): it cannot be evaluated inside a captured step."""
+    from kresl_warp.envs.prior import NominalPrior
+    from kresl_warp.kernel.model import KernelMLP
+
+    if isinstance(model, KernelMLP):
+        return "mlp"
+    if isinstance(model, NominalPrior):
+        return "nominal"
+    raise BadInput(f"the kernel is a {type(model).__name__}: only {IN_GRAPH_KERNELS} can be evaluated in the graph")
+
+
 class KernelEvaluator:
-    """The kernel box: features of (command, phases, step/ride height) -> the frozen
-    :class:`~kresl_warp.kernel.model.KernelMLP` in Warp -> trunk-frame foot targets ``feet``
-    (num_envs, 12). No torch call and no host sync: it runs inside a captured step."""
+    """The kernel box: (command, phases, step/ride height) -> trunk-frame foot targets ``feet``
+    (num_envs, 12). No torch call and no host sync: it runs inside a captured step.
+
+    A :class:`~kresl_warp.kernel.model.KernelMLP` (eval mode: dropout off) runs as the features
+    kernel then the frozen MLP in Warp (:class:`WarpMLP`); a
+    :class:`~kresl_warp.envs.prior.NominalPrior` runs as its Warp twin
+    (:data:`~kresl_warp.envs.prior.nominal_feet_kernel`). The weights (or footholds) are copied
+    when the evaluator is built; anything else is refused (:func:`kernel_kind`)."""
 
     def __init__(self, model, num_envs: int, device):
-        self.variant = model.variant
-        rows = 4 * num_envs if self.variant == "ind" else num_envs
+        self.kind = kernel_kind(model)
         self.num_envs = num_envs
         self.device = device
+        self.variant = self.mlp = None
+        if self.kind == "nominal":
+            self.nominal = wp.array(model.nominal.detach().cpu().numpy().astype(np.float32).reshape(NUM_JOINTS),
+                                    dtype=float, device=device)
+            self.half_stance = 0.5 * float(model.t_stance)
+            self.feet = wp.zeros((num_envs, NUM_JOINTS), dtype=float, device=device)
+            return
+        self.variant = model.variant
+        rows = 4 * num_envs if self.variant == "ind" else num_envs
         self.rows = wp.zeros((rows, model.in_dim), dtype=float, device=device)
         self.mlp = WarpMLP(model, rows, device)
         self.feet = self.mlp.y.reshape((num_envs, NUM_JOINTS))
-        """Kernel foot targets [m], trunk frame (a view of the MLP output). Shape: (num_envs, 12)."""
+        """Kernel foot targets [m], trunk frame (for the MLP, a view of its output). Shape: (num_envs, 12)."""
 
     def launch(self, command: wp.array, phase_norm: wp.array, step_height: wp.array, ride_height: wp.array) -> None:
+        if self.mlp is None:
+            from kresl_warp.envs.prior import nominal_feet_kernel
+
+            wp.launch(nominal_feet_kernel, dim=(self.num_envs, 4),
+                      inputs=[command, phase_norm, step_height, self.nominal, self.half_stance], outputs=[self.feet],
+                      device=self.device)
+            return
         wp.launch(kernel_features_kernel, dim=self.num_envs,
                   inputs=[_VARIANT_CODE[self.variant], command, phase_norm, step_height, ride_height],
                   outputs=[self.rows], device=self.device)
@@ -305,9 +345,10 @@ class Pipeline:
     Args:
         world: the World driven.
         gait: gait parameters.
-        model: the frozen kernel (a :class:`~kresl_warp.kernel.model.KernelMLP`), evaluated by a
-            :class:`KernelEvaluator`; ``None``: the caller writes ``kernel_feet`` itself (the
-            residual env's torch prior).
+        model: the frozen kernel (a :class:`~kresl_warp.kernel.model.KernelMLP` or the stand-in
+            :class:`~kresl_warp.envs.prior.NominalPrior`), evaluated in Warp by a
+            :class:`KernelEvaluator` (other modules: :class:`BadInput`); ``None``: no kernel box,
+            ``kernel_feet`` is the caller's to write.
         seed, target_range, command, draw_targets: of the :class:`CommandGait`.
         step_height, ride_height: the kernel's height commands [m] (kernel-ext only).
         action_scale, action_clip, lpf_alpha: residual ``r_lpf = LPF(clip(scale a))`` of the

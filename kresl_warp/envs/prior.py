@@ -1,6 +1,6 @@
 """The frozen kernel (foot-target prior) as the residual environment sees it.
 
-A prior is any torch module with the kernel MLP's signature::
+A prior is a torch module with the kernel MLP's signature::
 
     forward(v_cmd (B, 2), yaw_cmd (B,), phase_norm (B, 4), step_height (B,), ride_height (B,))
         -> feet (B, 12)        trunk-frame foot targets [m], xyz per leg FR, FL, RR, RL
@@ -9,7 +9,13 @@ A prior is any torch module with the kernel MLP's signature::
 package's ``load_kernel`` (``torch.load(..., weights_only=True)``), so no code from the file runs;
 TorchScript archives and other pickles are refused. :class:`NominalPrior` is an in-process stand-in
 for tests and smoke runs (nominal stand footholds, swing feet lifted by a half sine, stride along
-the command). The environment calls the prior under ``torch.no_grad`` and never trains it.
+the command).
+
+The environment takes one of these two and does not call it: it evaluates the kernel in Warp
+inside its captured step (:class:`kresl_warp.pipeline.KernelEvaluator`), a ``KernelMLP``'s weights
+copied into Warp arrays, a :class:`NominalPrior` through its Warp twin :data:`nominal_feet_kernel`;
+any other module is refused (:class:`BadInput`). The torch ``forward`` stays the reference
+(:func:`check_prior`, the tests).
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import warp as wp
 from torch import nn
 
 from kresl_warp.errors import BadInput
@@ -32,6 +39,7 @@ class NominalPrior(nn.Module):
     commanded planar velocity (``s`` = stance progress); swing feet move forward from ``-stride/2``
     to ``+stride/2`` and are lifted by ``step_height * sin(pi s)``. The yaw command is ignored.
     Built in process only: :func:`load_prior` reads fitted kernel checkpoints, not this module.
+    The residual env runs it as :data:`nominal_feet_kernel`, the same formula in Warp.
     """
 
     def __init__(self, t_stance: float = T_STANCE):
@@ -62,6 +70,40 @@ class NominalPrior(nn.Module):
         dy = shift * half_stride[:, 1:2]
         delta = torch.stack([dx, dy, lift], dim=2)  # (B, 4, 3)
         return (self.nominal.unsqueeze(0) + delta).reshape(b, 12)
+
+
+@wp.kernel
+def nominal_feet_kernel(
+    command: wp.array2d[float],
+    phase_norm: wp.array2d[float],
+    step_height: wp.array[float],
+    nominal: wp.array[float],
+    half_stance: float,
+    feet: wp.array2d[float],
+):
+    """:meth:`NominalPrior.forward` in Warp, so the stand-in runs inside the residual env's
+    captured step (:class:`~kresl_warp.pipeline.KernelEvaluator`). Launch with ``dim=(num_envs, 4)``.
+
+    Args:
+        command: (vx, vy, yaw rate); the yaw rate is ignored. Shape: (num_envs, 3)
+        phase_norm: normalised leg phases (stance [0, 1), swing [1, 2]). Shape: (num_envs, 4)
+        step_height: swing lift [m]. Shape: (num_envs,)
+        nominal: stand footholds, xyz per leg [m] (``NominalPrior.nominal``). Shape: (12,)
+        half_stance: half the stance duration [s] (``NominalPrior.t_stance / 2``).
+        feet: out, trunk-frame foot targets [m]. Shape: (num_envs, 12)
+    """
+    i, leg = wp.tid()
+    ph = phase_norm[i, leg]
+    s_swing = wp.clamp(ph - 1.0, 0.0, 1.0)
+    s_stance = wp.clamp(ph, 0.0, 1.0)
+    shift = 1.0 - 2.0 * s_stance
+    lift = float(0.0)
+    if ph >= 1.0:
+        shift = 2.0 * s_swing - 1.0
+        lift = step_height[i] * wp.sin(wp.pi * s_swing)
+    feet[i, 3 * leg + 0] = nominal[3 * leg + 0] + shift * (half_stance * command[i, 0])
+    feet[i, 3 * leg + 1] = nominal[3 * leg + 1] + shift * (half_stance * command[i, 1])
+    feet[i, 3 * leg + 2] = nominal[3 * leg + 2] + lift
 
 
 def check_prior(prior: nn.Module, device: str) -> None:
