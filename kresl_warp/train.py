@@ -198,7 +198,7 @@ class Trainer:
     Args:
         cfg: the run's configuration.
         out: run directory (checked by :func:`check_run_dir` beforehand).
-        prior: the frozen kernel (torch module on the env's device).
+        prior: the frozen kernel: a fit-kernel ``KernelMLP`` or ``NominalPrior``, evaluated by the env in Warp.
         resume: continue from ``out/checkpoint.pt``.
         command: the command line to record in ``command.txt``.
         log: called with one line of progress per iteration (default: print).

@@ -330,13 +330,14 @@ def test_residual_is_clipped_filtered_added_and_solved(env):
     a[:, 9:12] = -10.0  # clipped to -5 cm
     expect_r = np.array([0.025] * 4 + [0.05] * 4 + [0.0] + [-0.05] * 3)
     for k in range(1, 4):
+        kernel = env.prior_feet.numpy().copy()  # evaluated for this step at the end of the last one
         obs, rew, done, _ = env.step(a)
         assert not done.any()
         r = expect_r * (1.0 - 0.9**k)
         np.testing.assert_allclose(env.r_lpf.numpy(), np.tile(r, (N, 1)), atol=1e-6)
         np.testing.assert_allclose(obs["policy"][:, 42:54].cpu().numpy(), np.tile(r, (N, 1)), atol=1e-6)
     feet = env.feet.numpy()
-    np.testing.assert_allclose(feet, env.prior_feet.numpy() + env.r_lpf.numpy(), atol=1e-6)
+    np.testing.assert_allclose(feet, kernel + env.r_lpf.numpy(), atol=1e-6)
     q, _ = joint_angles(feet)
     np.testing.assert_allclose(env.world.q_target.numpy(), q.reshape(N, 12), atol=1e-5)
 

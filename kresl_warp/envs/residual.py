@@ -4,21 +4,24 @@ Per 200 Hz step, for every env at once (SPEC "Residual agent"; the boxes of pape
 those of :mod:`kresl_warp.pipeline`, shared with the kernel controller and the MPC expert):
 
     obs_t --policy--> a_t (12)                                    torch, on the device
-    kernel(v_cmd, yaw_cmd, phase)                                 torch prior -> pipeline kernel_feet
+    a_t copied into the pipeline's actions                        torch copy
     r = clip(0.05 a_t, +-0.05 m) -> LPF -> + kernel feet -> IK    Pipeline.act, the World's hook
     5 x (PD + push + physics at 1 kHz)                            world graph (Warp)
     falls / time-outs / target reached -> reward -> statistics -> reset finished episodes
     (random tile of the training mix, heading, target) -> new targets (pipeline's sampler)
-    -> command generator -> gait clock -> obs_t+1                 post graph (Warp)
+    -> command generator -> gait clock -> kernel feet -> obs_t+1  post graph (Warp)
 
-The command generator and the gait run at the end of a step, not at the start of the next: the
-policy observes the command it acts on. Nothing changes the state between the two, so the values
-are those a launch at the start of the step would compute.
+The command generator, the gait and the kernel run at the end of a step, not at the start of the
+next: the policy observes the command it acts on. Nothing changes the state between the two, so
+the values are those a launch at the start of the step would compute.
 
-The frozen kernel is a torch module, called between the two graph replays on the same stream.
-Observations, rewards, done flags and statistics live in Warp arrays read through zero-copy torch
-views; nothing syncs with the host during a step. ``step`` returns fresh copies (rsl-rl keeps
-the observation of step t while step t+1 runs), made on the device.
+The frozen kernel is evaluated in Warp inside the post graph (:meth:`Pipeline.evaluate_kernel`,
+:class:`~kresl_warp.pipeline.KernelEvaluator`): the ``prior`` module's weights (a fit-kernel
+``KernelMLP``) or footholds (the stand-in ``NominalPrior``) are copied into Warp arrays when the
+env is built, and the module itself is not called. Observations, rewards, done flags and
+statistics live in Warp arrays read through zero-copy torch views; nothing syncs with the host
+during a step. ``step`` returns fresh copies (rsl-rl keeps the observation of step t while step
+t+1 runs), made on the device: copying the actions in and these out is all its torch work.
 
 On CUDA every Warp launch and graph replay of the env goes to one torch stream (through
 ``wp.stream_from_torch``): torch's current stream when the env is built, or a new stream when
@@ -32,9 +35,10 @@ device and read once per PPO iteration with :meth:`ResidualEnv.pop_stats`.
 
 Success criteria (tests/test_envs.py): the reward kernel matches its NumPy twin; an env with the
 stand-in kernel steps on the CPU with finite observations, falls are detected and reset, reached
-targets pay the bonus and get redrawn.
+targets pay the bonus and get redrawn. tests/test_kernel_in_graph.py: the in-graph kernel feet
+equal the torch kernel's forward (every variant, and ``NominalPrior``), other modules are refused.
 
-Runs: ``python -m pytest tests/test_envs.py -q``
+Runs: ``python -m pytest tests/test_envs.py tests/test_kernel_in_graph.py -q``
 """
 
 from __future__ import annotations
@@ -53,7 +57,7 @@ from kresl_warp.envs import episode as ep
 from kresl_warp.envs.config import ResidualEnvConfig
 from kresl_warp.envs.observation import OBS_DIM, observation_kernel
 from kresl_warp.kernels.reward import NUM_TERMS, reward_kernel, reward_params
-from kresl_warp.pipeline import Pipeline
+from kresl_warp.pipeline import Pipeline, kernel_kind
 
 
 def make_terrain_for(cfg: ResidualEnvConfig):
@@ -70,7 +74,10 @@ class ResidualEnv(VecEnv):
 
     Args:
         cfg: environment configuration (``cfg.sim.num_envs`` envs on ``cfg.sim.device``).
-        prior: the frozen kernel (see :mod:`kresl_warp.envs.prior`), on the matching torch device.
+        prior: the frozen kernel (see :mod:`kresl_warp.envs.prior`): a fit-kernel ``KernelMLP``
+            (what :func:`~kresl_warp.envs.prior.load_prior` returns, eval mode) or a
+            ``NominalPrior``, copied into Warp when the env is built; another module raises
+            :class:`~kresl_warp.errors.BadInput`.
         terrain: a terrain object overriding ``cfg.terrain`` (``None``: build ``cfg.terrain``).
         plan: evaluation mode (``kresl eval``): ``(starts (num_envs, 4) = x, y, ground z, yaw;
             targets (num_envs, K, 2))`` — every episode of env ``i`` starts at ``starts[i]`` and
@@ -93,6 +100,7 @@ class ResidualEnv(VecEnv):
         self.wp_device = d = wp.get_device(cfg.sim.device)
         self.device = str(wp.device_to_torch(d))
         """Torch device of every tensor the env hands out."""
+        kernel_kind(prior)  # refuse a kernel the graph cannot evaluate before building the world
         self.prior = prior
         if terrain is None:
             terrain = make_terrain_for(cfg)
@@ -119,10 +127,10 @@ class ResidualEnv(VecEnv):
     def _allocate(self) -> None:
         cfg, n, d = self.env_cfg, self.num_envs, self.wp_device
         z = wp.zeros
-        # the pipeline (command generator, gait, kernel feet from the torch prior, residual + LPF,
-        # IK); targets are drawn by reset
+        # the pipeline (command generator, gait, the kernel in Warp, residual + LPF, IK); targets
+        # are drawn by reset
         self.pipe = pipe = Pipeline(
-            self.world, gait(cfg.gait, t_stance=cfg.t_stance), None, seed=cfg.seed + 2,
+            self.world, gait(cfg.gait, t_stance=cfg.t_stance), self.prior, seed=cfg.seed + 2,
             target_range=cfg.target_distance, command=cfg.command, draw_targets=False, step_height=cfg.step_height,
             ride_height=cfg.ride_height, action_scale=cfg.action_scale, action_clip=cfg.action_clip,
             lpf_alpha=cfg.lpf.alpha)
@@ -130,7 +138,8 @@ class ResidualEnv(VecEnv):
         self.actions = pipe.actions
         """Policy actions of this step. Shape: (num_envs, 12)."""
         self.prior_feet = pipe.kernel_feet
-        """The kernel's foot targets [m], trunk frame. Shape: (num_envs, 12)."""
+        """The kernel's foot targets [m], trunk frame, for the next step (evaluated with the
+        command and phases at the end of the last step or reset). Shape: (num_envs, 12)."""
         self.r_lpf = pipe.r_lpf
         """Filtered residual [m]. Shape: (num_envs, 12)."""
         self.feet = pipe.feet
@@ -177,18 +186,12 @@ class ResidualEnv(VecEnv):
         # zero-copy torch views
         t = wp.to_torch
         self._actions_t = t(self.actions)
-        self._prior_feet_t = t(self.prior_feet)
-        cmd = t(self.cg.command)
-        self._v_cmd_t, self._yaw_cmd_t = cmd[:, 0:2], cmd[:, 2]
-        self._phase_t = t(self.cg.phase_norm)
         self._obs_t = t(self.obs)
         self._reward_t = t(self.reward)
         self._done_t = t(self.done)
         self._timeout_t = t(self.timeout)
         self._stats_t = t(self.stats)
         self._episode_step_t = t(self.episode_step)
-        self._step_h_t = t(pipe.step_height)
-        self._ride_h_t = t(pipe.ride_height)
 
     def _setup_streams(self) -> None:
         self._torch_stream = None
@@ -271,8 +274,8 @@ class ResidualEnv(VecEnv):
 
     def _start_episodes(self, mask: wp.array, need_target: wp.array) -> None:
         """Reset envs where ``mask`` (new start, world reset, command/gait/filter/counters), draw
-        targets where ``need_target``, then run the command generator and the gait (the
-        pipeline's first two boxes, for the next step) and build the observation."""
+        targets where ``need_target``, then run the command generator, the gait and the kernel
+        (the pipeline's first three boxes, for the next step) and build the observation."""
         w, c, n, d, cg = self.world, self.env_cfg, self.num_envs, self.wp_device, self.cg
         wp.launch(ep.clear_episode_kernel, dim=n, inputs=[mask],
                   outputs=[self.episode_step, self.targets_reached, self.contact_run], device=d)
@@ -293,6 +296,7 @@ class ResidualEnv(VecEnv):
         else:
             cg.plan_targets(need_target, self.targets_reached, self._plan_targets)
         self.pipe.head()
+        self.pipe.evaluate_kernel()
         wp.launch(
             observation_kernel, dim=n,
             inputs=[w.root_tf, w.root_vel, cg.command, w.joint_pos, w.joint_vel, w.foot_contact, mask, self.r_lpf],
@@ -330,8 +334,6 @@ class ResidualEnv(VecEnv):
         with self._on_stream() as caller:
             with torch.no_grad():
                 self._actions_t.copy_(actions)
-                feet = self.prior(self._v_cmd_t, self._yaw_cmd_t, self._phase_t, self._step_h_t, self._ride_h_t)
-                self._prior_feet_t.copy_(feet)
             self.world.step()
             self._post()
             out = (self._obs_t.clone(), self._reward_t.clone(), self._done_t.clone(), self._timeout_t.clone())
