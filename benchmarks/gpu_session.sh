@@ -40,6 +40,7 @@ for stage in "$@"; do
       log tests
       KRESL_TEST_DEVICES=cuda:0 timeout 420 python3 -m pytest -q -x -p no:cacheprovider tests/test_sim.py \
         tests/test_pd.py tests/test_kinematics.py tests/test_gait.py tests/test_command.py tests/test_lpf.py \
+        tests/test_kernel_controller.py tests/test_kernel_in_graph.py \
         2>&1 | tail -6 | tee "$OUT/cuda_tests.txt" ;;
     terraintests)
       log terraintests
