@@ -4,8 +4,8 @@ captured control step (no torch, no host sync in the loop).
 A layer is one tiled launch of :func:`dense_layer`: each block computes a ``(tile_m, TILE_N)``
 block of ``y = act(x W^T + b)`` with ``wp.tile_matmul`` over ``TILE_K``-wide slices of the input
 (zero-filled past the array's edges, so any width works). Tiles let the compiler vectorise the
-inner products on the CPU, where a thread per output neuron runs scalar code (5-20x slower:
-``benchmarks/mlp_speed.py``), and use the GPU's shared memory on CUDA. Input normalisation,
+inner products on the CPU, where a thread per output neuron runs scalar code (6-9x slower at
+16-256 rows: ``benchmarks/mlp_speed.py``), and use the GPU's shared memory on CUDA. Input normalisation,
 output de-normalisation and the kernel-ind per-leg layout are separate small kernels.
 """
 
