@@ -1,22 +1,39 @@
 """External pushes: a horizontal force at a point of the trunk for a duration.
 
-The force lives in device arrays so a captured graph sees new pushes without re-capture.
-``body_f`` is a world-frame spatial vector (force, torque about the body COM).
+The force lives in device arrays (:class:`PushState`) so a captured graph sees new pushes
+without re-capture. ``body_f`` is a world-frame spatial vector (force, torque about the body COM).
 """
 
 from __future__ import annotations
 
 import warp as wp
 
+from kresl_warp.kernels.state import TrunkState
+
+
+@wp.struct
+class PushState:
+    """Each env's push: the one acting now and the random schedule of the next
+    (``World.push_state``)."""
+
+    enabled: wp.array[wp.int32]
+    """1 where random pushes are scheduled (:data:`push_schedule_kernel`). Shape: (num_envs,)."""
+    next_push: wp.array[float]
+    """Seconds to the next scheduled push. Shape: (num_envs,)."""
+    counter: wp.array[wp.int32]
+    """Scheduled pushes so far (advances each env's random stream). Shape: (num_envs,)."""
+    force: wp.array[wp.vec3]
+    """World-frame force [N]. Shape: (num_envs,)."""
+    point: wp.array[wp.vec3]
+    """Application point in trunk coordinates [m]. Shape: (num_envs,)."""
+    remaining: wp.array[float]
+    """Seconds of push left. Shape: (num_envs,)."""
+
 
 @wp.kernel
 def apply_push_kernel(
-    push_force: wp.array[wp.vec3],
-    push_point: wp.array[wp.vec3],
-    push_remaining: wp.array[float],
-    trunk_body: wp.array[wp.int32],
-    body_q: wp.array[wp.transform],
-    body_com: wp.array[wp.vec3],
+    push: PushState,
+    trunk: TrunkState,
     dt: float,
     active: int,
     body_f: wp.array[wp.spatial_vector],
@@ -24,27 +41,24 @@ def apply_push_kernel(
     """Per substep, dim num_envs: write the push wrench (or zero) on each env's trunk.
 
     Args:
-        push_force: world-frame force [N], shape (num_envs,).
-        push_point: application point in trunk coordinates [m], shape (num_envs,).
-        push_remaining: seconds of push left, decremented by ``dt``; shape (num_envs,). A push of
-            duration T acts for round(T / dt) substeps.
-        trunk_body: Newton body index of each env's trunk, shape (num_envs,).
-        body_q, body_com: Newton body poses and local COM offsets.
+        push: the pushes (:class:`PushState`); ``remaining`` is decremented by ``dt``, so a push
+            of duration T acts for round(T / dt) substeps.
+        trunk: trunk bodies, their poses and COM offsets in the substep's state.
         active: 1 if the force acts in this substep, 0 if only the clock runs (see
             ``PushConfig.substep_stride``).
         body_f: Newton body wrenches (world frame, about the COM).
     """
     e = wp.tid()
-    b = trunk_body[e]
+    b = trunk.body[e]
     f = wp.vec3(0.0)
     tau = wp.vec3(0.0)
-    if push_remaining[e] > 0.5 * dt:
-        X = body_q[b]
-        r = wp.transform_vector(X, push_point[e] - body_com[b])
+    if push.remaining[e] > 0.5 * dt:
+        X = trunk.body_q[b]
+        r = wp.transform_vector(X, push.point[e] - trunk.body_com[b])
         if active != 0:
-            f = push_force[e]
+            f = push.force[e]
             tau = wp.cross(r, f)
-        push_remaining[e] = push_remaining[e] - dt
+        push.remaining[e] = push.remaining[e] - dt
     body_f[b] = wp.spatial_vector(f, tau)
 
 
@@ -54,16 +68,14 @@ def start_push_kernel(
     force: wp.array[wp.vec3],
     point: wp.array[wp.vec3],
     duration: float,
-    push_force: wp.array[wp.vec3],
-    push_point: wp.array[wp.vec3],
-    push_remaining: wp.array[float],
+    push: PushState,
 ):
     """Start a push on envs with ``mask[e] != 0``: given world force, trunk point and duration."""
     e = wp.tid()
     if mask[e] != 0:
-        push_force[e] = force[e]
-        push_point[e] = point[e]
-        push_remaining[e] = duration
+        push.force[e] = force[e]
+        push.point[e] = point[e]
+        push.remaining[e] = duration
 
 
 @wp.func
@@ -89,7 +101,6 @@ def random_point_on_box(state: wp.uint32, half: wp.vec3) -> wp.vec3:
 @wp.kernel
 def push_schedule_kernel(
     seed: int,
-    enabled: wp.array[wp.int32],
     control_dt: float,
     interval_lo: float,
     interval_hi: float,
@@ -98,32 +109,28 @@ def push_schedule_kernel(
     duration: float,
     box_center: wp.vec3,
     box_half: wp.vec3,
-    trunk_body: wp.array[wp.int32],
-    body_q: wp.array[wp.transform],
-    next_push: wp.array[float],
-    counter: wp.array[wp.int32],
-    push_force: wp.array[wp.vec3],
-    push_point: wp.array[wp.vec3],
-    push_remaining: wp.array[float],
+    push: PushState,
 ):
-    """Per control step, dim num_envs: random pushes every U[interval] s (SPEC).
+    """Per control step, dim num_envs: random pushes every U[interval] s (SPEC) where
+    ``push.enabled``.
 
     Magnitude U[force_lo, force_hi] N, random horizontal direction (world frame), at a uniform
-    random point on the trunk box surface, for ``duration`` seconds. ``next_push`` counts down
-    the time to the next push; ``counter`` makes each env's random stream advance (graph-safe).
+    random point on the trunk box surface, for ``duration`` seconds. ``push.next_push`` counts
+    down the time to the next push; ``push.counter`` makes each env's random stream advance
+    (graph-safe).
     """
     e = wp.tid()
-    if enabled[e] == 0:
+    if push.enabled[e] == 0:
         return
-    t = next_push[e] - control_dt
+    t = push.next_push[e] - control_dt
     if t <= 0.0:
-        c = counter[e]
-        counter[e] = c + 1
+        c = push.counter[e]
+        push.counter[e] = c + 1
         state = wp.rand_init(seed, e * 7919 + c * 104729)
         mag = force_lo + (force_hi - force_lo) * wp.randf(state)
         ang = 2.0 * wp.pi * wp.randf(state)
-        push_force[e] = wp.vec3(mag * wp.cos(ang), mag * wp.sin(ang), 0.0)
-        push_point[e] = box_center + random_point_on_box(state, box_half)
-        push_remaining[e] = duration
+        push.force[e] = wp.vec3(mag * wp.cos(ang), mag * wp.sin(ang), 0.0)
+        push.point[e] = box_center + random_point_on_box(state, box_half)
+        push.remaining[e] = duration
         t = interval_lo + (interval_hi - interval_lo) * wp.randf(state)
-    next_push[e] = t
+    push.next_push[e] = t

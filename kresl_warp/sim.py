@@ -21,7 +21,8 @@ import warp as wp
 
 from kresl_warp.config import NUM_JOINTS, PDConfig, PushConfig, SimConfig, STAND_Q, LEG_NAMES
 from kresl_warp.kernels.pd import pd_kernel
-from kresl_warp.kernels.push import apply_push_kernel, push_schedule_kernel, start_push_kernel
+from kresl_warp.kernels.push import PushState, apply_push_kernel, push_schedule_kernel, start_push_kernel
+from kresl_warp.kernels.state import JointState, PDTargets, StartPose, TrunkState, make_struct
 
 wp.config.log_level = wp.LOG_WARNING
 
@@ -75,49 +76,46 @@ _ROLE_BODY = 4  # trunk or thigh touching something: a fall indicator (calves br
 def _reset_kernel(
     mask: wp.array[wp.int32],
     default_q: wp.array2d[float],
-    pos: wp.array[wp.vec3],
-    yaw: wp.array[float],
-    q_start: wp.array[wp.int32],
-    qd_start: wp.array[wp.int32],
-    world_q_start: wp.array[wp.int32],
-    world_qd_start: wp.array[wp.int32],
+    start: StartPose,
     stand_q: wp.array[float],
-    joint_q: wp.array[float],
-    joint_qd: wp.array[float],
-    q_target: wp.array2d[float],
-    tau_ff: wp.array2d[float],
-    push_remaining: wp.array[float],
+    joints: JointState,
+    targets: PDTargets,
+    push: PushState,
     qacc_warmstart: wp.array2d[float],
 ):
-    """dim num_envs: put masked envs back to the default pose at ``pos`` with heading ``yaw``."""
+    """dim num_envs: put masked envs back to the default pose (``default_q``, (num_envs, world
+    coordinates); legs at ``stand_q`` (12,)) at ``start.pos`` with heading ``start.yaw``; zero their
+    velocities, MuJoCo warm start (num_envs, nv), feed-forward torques and push."""
     e = wp.tid()
     if mask[e] == 0:
         return
-    q0 = world_q_start[e]
-    nq = world_q_start[e + 1] - q0
+    joint_q = joints.joint_q
+    joint_qd = joints.joint_qd
+    q0 = joints.world_q_start[e]
+    nq = joints.world_q_start[e + 1] - q0
     for i in range(nq):
         joint_q[q0 + i] = default_q[e, i]
-    v0 = world_qd_start[e]
-    nv = world_qd_start[e + 1] - v0
+    v0 = joints.world_qd_start[e]
+    nv = joints.world_qd_start[e + 1] - v0
     for i in range(nv):
         joint_qd[v0 + i] = 0.0
     for i in range(qacc_warmstart.shape[1]):
         qacc_warmstart[e, i] = 0.0
-    r = q_start[e]
-    p = pos[e]
+    r = joints.q_start[e]
+    p = start.pos[e]
     joint_q[r + 0] = p[0]
     joint_q[r + 1] = p[1]
     joint_q[r + 2] = p[2]
-    quat = wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), yaw[e])
+    quat = wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), start.yaw[e])
     joint_q[r + 3] = quat[0]
     joint_q[r + 4] = quat[1]
     joint_q[r + 5] = quat[2]
     joint_q[r + 6] = quat[3]
     for j in range(_NUM_JOINTS):
         joint_q[r + 7 + j] = stand_q[j]
-        q_target[e, j] = stand_q[j]
-        tau_ff[e, j] = 0.0
-    push_remaining[e] = 0.0
+        targets.q_target[e, j] = stand_q[j]
+        targets.tau_ff[e, j] = 0.0
+    push.remaining[e] = 0.0
 
 
 @wp.kernel
@@ -167,10 +165,7 @@ def _contacts_kernel(
 
 @wp.kernel
 def _blowup_kernel(
-    joint_q: wp.array[float],
-    joint_qd: wp.array[float],
-    q_start: wp.array[wp.int32],
-    qd_start: wp.array[wp.int32],
+    joints: JointState,
     overflow: wp.array[wp.int32],
     max_speed: float,
     min_height: float,
@@ -178,15 +173,18 @@ def _blowup_kernel(
     blowup_count: wp.array[wp.int32],
 ):
     """dim num_envs: flag envs with NaN/inf state, runaway base speed, a fall through the ground
-    or a contact/constraint buffer overflow; counts them per env."""
+    or a contact/constraint buffer overflow (the solver's ``overflow`` (num_envs,)); ``blown``
+    (num_envs,) is this step's flag, ``blowup_count`` (num_envs,) counts them per env."""
     e = wp.tid()
+    joint_q = joints.joint_q
+    joint_qd = joints.joint_qd
     bad = int(0)
-    r = q_start[e]
+    r = joints.q_start[e]
     for i in range(_ROBOT_NQ):
         x = joint_q[r + i]
         if not wp.isfinite(x):
             bad = 1
-    v = qd_start[e]
+    v = joints.qd_start[e]
     for i in range(_ROBOT_NV):
         x = joint_qd[v + i]
         if not wp.isfinite(x):
@@ -278,6 +276,7 @@ class World:
 
         self._index_model()
         self._allocate(stand)
+        self._group()
         self.control_hooks: list[Callable[[], None]] = []
         """Per-control-step launches run before the substeps (controllers); see :meth:`step`."""
         self._step_graph = LaunchGraph(self._control_step, self.device, cfg.use_graph, save=self._save_step_state)
@@ -383,6 +382,31 @@ class World:
         self.joint_vel = _view(jqd, float, (n, NUM_JOINTS), (qd_row, 4), 6 * 4)
         """Leg joint velocities qd, (num_envs, 12) view of ``joint_qd``."""
 
+    def _group(self) -> None:
+        """The kernels' structs over the arrays above (built once; the arrays are never replaced)."""
+        states = (self.state_0, self.state_1)
+        self.joints = {
+            id(s): make_struct(JointState, joint_q=s.joint_q, joint_qd=s.joint_qd, q_start=self.q_start,
+                               qd_start=self.qd_start, world_q_start=self.world_q_start,
+                               world_qd_start=self.world_qd_start)
+            for s in states
+        }
+        """:class:`~kresl_warp.kernels.state.JointState` of ``state_0`` and ``state_1``, by ``id`` of the state."""
+        self.trunks = {
+            id(s): make_struct(TrunkState, body=self.trunk_body, body_q=s.body_q, body_com=self.model.body_com)
+            for s in states
+        }
+        """:class:`~kresl_warp.kernels.state.TrunkState` of ``state_0`` and ``state_1``, by ``id`` of the state."""
+        self.pd_targets = make_struct(PDTargets, q_target=self.q_target, kp_scale=self.kp_scale,
+                                      kd_scale=self.kd_scale, tau_ff=self.tau_ff)
+        """``q_target``, ``kp_scale``, ``kd_scale``, ``tau_ff`` as one :class:`~kresl_warp.kernels.state.PDTargets`."""
+        self.start = make_struct(StartPose, pos=self.reset_pos, yaw=self.reset_yaw)
+        """``reset_pos``, ``reset_yaw`` as one :class:`~kresl_warp.kernels.state.StartPose`."""
+        self.push_state = make_struct(PushState, enabled=self.push_enabled, next_push=self.next_push,
+                                      counter=self.push_counter, force=self.push_force, point=self.push_point,
+                                      remaining=self.push_remaining)
+        """The ``push_*`` arrays, ``next_push`` as one :class:`~kresl_warp.kernels.push.PushState`."""
+
     # ------------------------------------------------------------------ stepping
     def _substep(self, s_in, s_out, k: int = 0) -> None:
         n = self.num_envs
@@ -390,19 +414,15 @@ class World:
         wp.launch(
             pd_kernel,
             dim=(n, NUM_JOINTS),
-            inputs=[
-                s_in.joint_q, s_in.joint_qd, self.q_start, self.qd_start, self.q_target,
-                self.kp_scale, self.kd_scale, self.tau_ff,
-                wp.vec3(*pd.kp), wp.vec3(*pd.kd), float(pd.torque_limit),
-            ],
+            inputs=[self.joints[id(s_in)], self.pd_targets, wp.vec3(*pd.kp), wp.vec3(*pd.kd), float(pd.torque_limit)],
             outputs=[self.control.joint_f, self.tau],
             device=self.device,
         )
         wp.launch(
             apply_push_kernel,
             dim=n,
-            inputs=[self.push_force, self.push_point, self.push_remaining, self.trunk_body,
-                    s_in.body_q, self.model.body_com, self.dt, int(k % max(int(self.push_cfg.substep_stride), 1) == 0)],
+            inputs=[self.push_state, self.trunks[id(s_in)], self.dt,
+                    int(k % max(int(self.push_cfg.substep_stride), 1) == 0)],
             outputs=[s_in.body_f],
             device=self.device,
         )
@@ -432,8 +452,7 @@ class World:
         wp.launch(
             _blowup_kernel,
             dim=n,
-            inputs=[self.state_0.joint_q, self.state_0.joint_qd, self.q_start, self.qd_start,
-                    self.observables.overflow, MAX_BASE_SPEED, -1.0],
+            inputs=[self.joints[id(self.state_0)], self.observables.overflow, MAX_BASE_SPEED, -1.0],
             outputs=[self.blown_up, self.blowup_count],
             device=d,
         )
@@ -444,10 +463,9 @@ class World:
         wp.launch(
             push_schedule_kernel,
             dim=self.num_envs,
-            inputs=[int(self.cfg.seed), self.push_enabled, self.cfg.control_dt, float(c.interval[0]),
-                    float(c.interval[1]), float(c.force[0]), float(c.force[1]), float(c.duration),
-                    wp.vec3(0.0), wp.vec3(*TRUNK_HALF), self.trunk_body, self.state_0.body_q],
-            outputs=[self.next_push, self.push_counter, self.push_force, self.push_point, self.push_remaining],
+            inputs=[int(self.cfg.seed), self.cfg.control_dt, float(c.interval[0]), float(c.interval[1]),
+                    float(c.force[0]), float(c.force[1]), float(c.duration), wp.vec3(0.0), wp.vec3(*TRUNK_HALF)],
+            outputs=[self.push_state],
             device=self.device,
         )
 
@@ -506,10 +524,8 @@ class World:
         wp.launch(
             _reset_kernel,
             dim=self.num_envs,
-            inputs=[mask, self.default_q, self.reset_pos, self.reset_yaw, self.q_start, self.qd_start,
-                    self.world_q_start, self.world_qd_start, self.stand_q],
-            outputs=[self.state_0.joint_q, self.state_0.joint_qd, self.q_target, self.tau_ff, self.push_remaining,
-                     self.mjw_data.qacc_warmstart],
+            inputs=[mask, self.default_q, self.start, self.stand_q],
+            outputs=[self.joints[id(self.state_0)], self.pd_targets, self.push_state, self.mjw_data.qacc_warmstart],
             device=self.device,
         )
 
@@ -551,7 +567,7 @@ class World:
             start_push_kernel,
             dim=n,
             inputs=[self._all if mask is None else mask, f, p, float(duration)],
-            outputs=[self.push_force, self.push_point, self.push_remaining],
+            outputs=[self.push_state],
             device=self.device,
         )
 

@@ -7,6 +7,7 @@ import warp as wp
 
 from kresl_warp.config import PDConfig
 from kresl_warp.kernels.pd import pd_kernel
+from kresl_warp.kernels.state import JointState, PDTargets, make_struct
 
 
 def _pd_numpy(q, qd, qt, sp, sd, ff, cfg: PDConfig):
@@ -30,12 +31,16 @@ def test_pd_matches_formula_and_clamps(device):
     arr = lambda a, dt=float: wp.array(a, dtype=dt, device=device)  # noqa: E731
     joint_f = wp.zeros(n * 18, dtype=float, device=device)
     tau = wp.zeros((n, 12), dtype=float, device=device)
+    q_start = arr(np.arange(n, dtype=np.int32) * 19, wp.int32)
+    qd_start = arr(np.arange(n, dtype=np.int32) * 18, wp.int32)
+    joints = make_struct(JointState, joint_q=arr(jq), joint_qd=arr(jqd), q_start=q_start, qd_start=qd_start,
+                         world_q_start=arr(np.arange(n + 1, dtype=np.int32) * 19, wp.int32),
+                         world_qd_start=arr(np.arange(n + 1, dtype=np.int32) * 18, wp.int32))
+    targets = make_struct(PDTargets, q_target=arr(qt), kp_scale=arr(sp), kd_scale=arr(sd), tau_ff=arr(ff))
     wp.launch(
         pd_kernel,
         dim=(n, 12),
-        inputs=[arr(jq), arr(jqd), arr(np.arange(n, dtype=np.int32) * 19, wp.int32),
-                arr(np.arange(n, dtype=np.int32) * 18, wp.int32), arr(qt), arr(sp), arr(sd), arr(ff),
-                wp.vec3(*cfg.kp), wp.vec3(*cfg.kd), cfg.torque_limit],
+        inputs=[joints, targets, wp.vec3(*cfg.kp), wp.vec3(*cfg.kd), cfg.torque_limit],
         outputs=[joint_f, tau],
         device=device,
     )

@@ -14,7 +14,8 @@ import warp as wp
 from scipy import stats
 
 from kresl_warp.config import PushConfig, SimConfig
-from kresl_warp.kernels.push import apply_push_kernel, push_schedule_kernel
+from kresl_warp.kernels.push import PushState, apply_push_kernel, push_schedule_kernel
+from kresl_warp.kernels.state import TrunkState, make_struct
 from kresl_warp.sim import TRUNK_HALF, World
 
 SPEC_INTERVAL = (5.0, 8.0)
@@ -45,17 +46,17 @@ def _run_schedule(device: str, n: int, seconds: float, dt: float, disabled_every
     force = wp.zeros(n, dtype=wp.vec3, device=d)
     point = wp.zeros(n, dtype=wp.vec3, device=d)
     remaining = wp.zeros(n, dtype=float, device=d)
-    trunk = wp.array(np.arange(n, dtype=np.int32), dtype=wp.int32, device=d)
-    body_q = wp.zeros(n, dtype=wp.transform, device=d)  # unused by the schedule; a fake pose
+    push = make_struct(PushState, enabled=en, next_push=next_push, counter=counter, force=force, point=point,
+                       remaining=remaining)
     rec = {k: [] for k in ("env", "step", "force", "point", "remaining", "interval")}
     prev = np.zeros(n, np.int32)
     steps = int(round(seconds / dt))
     for k in range(steps):
         wp.launch(
             push_schedule_kernel, dim=n,
-            inputs=[seed, en, dt, float(c.interval[0]), float(c.interval[1]), float(c.force[0]),
-                    float(c.force[1]), float(c.duration), wp.vec3(0.0), wp.vec3(*TRUNK_HALF), trunk, body_q],
-            outputs=[next_push, counter, force, point, remaining], device=d,
+            inputs=[seed, dt, float(c.interval[0]), float(c.interval[1]), float(c.force[0]),
+                    float(c.force[1]), float(c.duration), wp.vec3(0.0), wp.vec3(*TRUNK_HALF)],
+            outputs=[push], device=d,
         )
         cnt = counter.numpy()
         new = np.flatnonzero(cnt != prev)
@@ -160,16 +161,18 @@ def test_push_lasts_its_duration(device):
     body_q = wp.array(np.array([[0, 0, 0.3, 0, 0, 0, 1]], np.float32), dtype=wp.transform, device=d)
     com = wp.array(np.array([[0.01, 0.0, 0.0]], np.float32), dtype=wp.vec3, device=d)
     body_f = wp.zeros(1, dtype=wp.spatial_vector, device=d)
+    idle = wp.zeros(1, dtype=wp.int32, device=d)  # the schedule's arrays, unused here
+    push = make_struct(PushState, enabled=idle, next_push=wp.zeros(1, dtype=float, device=d), counter=idle,
+                       force=force, point=point, remaining=remaining)
+    trunks = make_struct(TrunkState, body=trunk, body_q=body_q, body_com=com)
     active = []
     for _ in range(400):
-        wp.launch(apply_push_kernel, dim=1, inputs=[force, point, remaining, trunk, body_q, com, dt, 1],
-                  outputs=[body_f], device=d)
+        wp.launch(apply_push_kernel, dim=1, inputs=[push, trunks, dt, 1], outputs=[body_f], device=d)
         active.append(np.abs(body_f.numpy()[0]).sum() > 0)
     assert sum(active) == 300 and all(active[:300])
     # the wrench is the force at the point: torque about the COM = (point - com) x force
     remaining.assign(np.array([SPEC_DURATION], np.float32))
-    wp.launch(apply_push_kernel, dim=1, inputs=[force, point, remaining, trunk, body_q, com, dt, 1],
-              outputs=[body_f], device=d)
+    wp.launch(apply_push_kernel, dim=1, inputs=[push, trunks, dt, 1], outputs=[body_f], device=d)
     w = body_f.numpy()[0]
     np.testing.assert_allclose(w[:3], [120.0, -50.0, 0.0], rtol=1e-6)
     np.testing.assert_allclose(w[3:], np.cross([0.09, 0.0, 0.05], [120.0, -50.0, 0.0]), rtol=1e-5, atol=1e-6)
