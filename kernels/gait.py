@@ -84,60 +84,60 @@ def gait_wrap_clock(t: float, t_step: float) -> float:
 
 
 # ----------------------------------------------------------------------------------------------
+# State
+# ----------------------------------------------------------------------------------------------
+
+
+@wp.struct
+class GaitState:
+    """Every env's gait: its row (offsets, stance duration, swing ratio), clock and leg phases
+    (build with :func:`gait_state`)."""
+
+    theta: wp.array2d[float]
+    """Phase offsets of FR, FL, RR, RL. Shape: (num_envs, 4)."""
+    t_stance: wp.array[float]
+    """Stance duration [s]. Shape: (num_envs,)."""
+    r_swing: wp.array[float]
+    """Swing ratio in (0, 1). Shape: (num_envs,)."""
+    t: wp.array[float]
+    """Gait clock [s], in ``[0, t_step)`` (:data:`gait_advance`). Shape: (num_envs,)."""
+    phase: wp.array2d[float]
+    """Raw leg phase ``phi`` in [0, 1) (:data:`gait_phase`). Shape: (num_envs, 4)."""
+    phase_norm: wp.array2d[float]
+    """Normalised leg phase, stance (0, 1), swing [1, 2] (:data:`gait_phase`). Shape: (num_envs, 4)."""
+    swing: wp.array2d[wp.int32]
+    """1 = swing, 0 = stance (:data:`gait_phase`). Shape: (num_envs, 4)."""
+
+
+# ----------------------------------------------------------------------------------------------
 # Kernels
 # ----------------------------------------------------------------------------------------------
 
 
 @wp.kernel
-def gait_phase(
-    t: wp.array[float],
-    theta: wp.array2d[float],
-    t_stance: wp.array[float],
-    r_swing: wp.array[float],
-    phase: wp.array2d[float],
-    phase_norm: wp.array2d[float],
-    swing: wp.array2d[wp.int32],
-):
-    """Leg phases of every env at its gait clock.
+def gait_phase(gait: GaitState):
+    """Leg phases of every env at its gait clock: writes ``gait.phase``, ``gait.phase_norm`` and
+    ``gait.swing`` from ``gait.t`` and the env's gait row.
 
     Launch with ``dim=(num_envs, 4)``.
-
-    Args:
-        t: gait clock [s]. Shape: (num_envs,)
-        theta: phase offsets of FR, FL, RR, RL. Shape: (num_envs, 4)
-        t_stance: stance duration [s]. Shape: (num_envs,)
-        r_swing: swing ratio in (0, 1). Shape: (num_envs,)
-        phase: out, raw phase ``phi`` in [0, 1). Shape: (num_envs, 4)
-        phase_norm: out, normalised phase (stance (0, 1), swing [1, 2]). Shape: (num_envs, 4)
-        swing: out, 1 = swing, 0 = stance. Shape: (num_envs, 4), int32
     """
     i, leg = wp.tid()
-    r = r_swing[i]
-    phi = gait_leg_phase(theta[i, leg], t[i], gait_step_period(t_stance[i], r))
-    phase[i, leg] = phi
-    phase_norm[i, leg] = gait_normalised_phase(phi, r)
-    swing[i, leg] = gait_is_swing(phi, r)
+    r = gait.r_swing[i]
+    phi = gait_leg_phase(gait.theta[i, leg], gait.t[i], gait_step_period(gait.t_stance[i], r))
+    gait.phase[i, leg] = phi
+    gait.phase_norm[i, leg] = gait_normalised_phase(phi, r)
+    gait.swing[i, leg] = gait_is_swing(phi, r)
 
 
 @wp.kernel
-def gait_advance(
-    t: wp.array[float],
-    t_stance: wp.array[float],
-    r_swing: wp.array[float],
-    dt: float,
-):
-    """Advance every gait clock by ``dt``, in place, wrapped into ``[0, t_step)``.
+def gait_advance(gait: GaitState, dt: float):
+    """Advance every gait clock ``gait.t`` by ``dt`` [s] (the 200 Hz control step, 0.005), in
+    place, wrapped into ``[0, t_step)`` of its env.
 
     Launch with ``dim=num_envs``.
-
-    Args:
-        t: in/out gait clock [s]. Shape: (num_envs,)
-        t_stance: stance duration [s]. Shape: (num_envs,)
-        r_swing: swing ratio. Shape: (num_envs,)
-        dt: time step [s] (the 200 Hz control step, 0.005).
     """
     i = wp.tid()
-    t[i] = gait_wrap_clock(t[i] + dt, gait_step_period(t_stance[i], r_swing[i]))
+    gait.t[i] = gait_wrap_clock(gait.t[i] + dt, gait_step_period(gait.t_stance[i], gait.r_swing[i]))
 
 
 @wp.kernel
@@ -177,6 +177,23 @@ def _as_params(g: str | GaitParams) -> GaitParams:
     if not p.t_stance > 0.0:
         raise ValueError(f"t_stance must be positive, got {p.t_stance}")
     return p
+
+
+def gait_state(
+    names_or_params: str | GaitParams | Sequence[str | GaitParams],
+    num_envs: int,
+    device: wp.DeviceLike = None,
+) -> GaitState:
+    """A :class:`GaitState` for ``num_envs`` envs: the gait rows of :func:`gait_arrays`, the clock
+    at 0, phases zeroed (run :data:`gait_phase` for them)."""
+    theta, t_stance, r_swing = gait_arrays(names_or_params, num_envs, device)
+    g = GaitState()
+    g.theta, g.t_stance, g.r_swing = theta, t_stance, r_swing
+    g.t = wp.zeros(num_envs, dtype=float, device=device)
+    g.phase = wp.zeros((num_envs, NUM_LEGS), dtype=float, device=device)
+    g.phase_norm = wp.zeros((num_envs, NUM_LEGS), dtype=float, device=device)
+    g.swing = wp.zeros((num_envs, NUM_LEGS), dtype=wp.int32, device=device)
+    return g
 
 
 def gait_arrays(

@@ -85,11 +85,10 @@ class CommandGait:
         self.gait = gait
         self.seed = int(seed)
         self.target_range = (float(target_range[0]), float(target_range[1]))
-        self.theta, self.t_stance, self.r_swing = gait_k.gait_arrays(gait, n, d)
-        self.t = wp.zeros(n, dtype=float, device=d)
-        self.phase = wp.zeros((n, 4), dtype=float, device=d)
-        self.phase_norm = wp.zeros((n, 4), dtype=float, device=d)
-        self.swing = wp.zeros((n, 4), dtype=wp.int32, device=d)
+        self.gait_state = g = gait_k.gait_state(gait, n, d)
+        """The gait arrays below as one :class:`~kresl_warp.kernels.gait.GaitState`."""
+        self.theta, self.t_stance, self.r_swing = g.theta, g.t_stance, g.r_swing
+        self.t, self.phase, self.phase_norm, self.swing = g.t, g.phase, g.phase_norm, g.swing
         self.command = wp.zeros((n, 3), dtype=float, device=d)
         self.step_phase = wp.zeros(n, dtype=wp.int32, device=d)
         self.line = wp.zeros((n, cmd_k.LINE_WIDTH), dtype=float, device=d)
@@ -137,9 +136,8 @@ class CommandGait:
         if self.chase:
             wp.launch(cmd_k.command_step, dim=n, inputs=[w.root_tf, w.root_tf, self.target, self.params],
                       outputs=[self.command, self.step_phase, self.line, self.distance, self.reached], device=d)
-        wp.launch(gait_k.gait_advance, dim=n, inputs=[self.t, self.t_stance, self.r_swing, w.cfg.control_dt], device=d)
-        wp.launch(gait_k.gait_phase, dim=(n, 4), inputs=[self.t, self.theta, self.t_stance, self.r_swing],
-                  outputs=[self.phase, self.phase_norm, self.swing], device=d)
+        wp.launch(gait_k.gait_advance, dim=n, inputs=[self.gait_state, w.cfg.control_dt], device=d)
+        wp.launch(gait_k.gait_phase, dim=(n, 4), inputs=[self.gait_state], device=d)
 
     def reset(self, mask) -> wp.array:
         """Gait clock (and, when chasing, the command) back to zero for masked envs; returns the mask."""

@@ -7,7 +7,7 @@ import pytest
 import warp as wp
 
 from kresl_warp.config import GAITS, LEG_NAMES, gait
-from kresl_warp.kernels.gait import gait_advance, gait_arrays, gait_phase, gait_reset
+from kresl_warp.kernels.gait import gait_advance, gait_arrays, gait_phase, gait_reset, gait_state
 
 DT = 0.005
 """Control step (200 Hz) [s]."""
@@ -37,22 +37,12 @@ def _params_np(names):
     return theta, np.array([p.t_stance for p in rows]), np.array([p.r_swing for p in rows])
 
 
-def _outputs(n, device):
-    return (
-        wp.zeros((n, 4), dtype=float, device=device),
-        wp.zeros((n, 4), dtype=float, device=device),
-        wp.zeros((n, 4), dtype=wp.int32, device=device),
-    )
-
-
 def _run_phase(t, names, device):
     n = len(names)
-    theta, t_stance, r_swing = gait_arrays(list(names), n, device)
-    t_wp = wp.array(np.asarray(t, np.float32), dtype=float, device=device)
-    phase, norm, swing = _outputs(n, device)
-    wp.launch(gait_phase, (n, 4), inputs=[t_wp, theta, t_stance, r_swing, phase, norm, swing],
-              device=device)
-    return phase.numpy().copy(), norm.numpy().copy(), swing.numpy().copy()
+    g = gait_state(list(names), n, device)
+    g.t.assign(np.asarray(t, np.float32))
+    wp.launch(gait_phase, (n, 4), inputs=[g], device=device)
+    return g.phase.numpy().copy(), g.phase_norm.numpy().copy(), g.swing.numpy().copy()
 
 
 def _assert_matches_twin(t, names, phase, norm, swing, tol=2e-5):
@@ -154,14 +144,12 @@ def test_advance_tracks_wall_time(device):
     (< 0.5 ms) of the exact phases; an unwrapped float32 clock drifts ~3e-2 of a trot cycle."""
     names = ["walk", "trot", "bound", gait("trot", t_stance=0.2)] * 4
     n = len(names)
-    theta, t_stance, r_swing = gait_arrays(names, n, device)
-    t = wp.zeros(n, dtype=float, device=device)
+    g = gait_state(names, n, device)
+    t, phase = g.t, g.phase
     steps = 20000
     for _ in range(steps):
-        wp.launch(gait_advance, n, inputs=[t, t_stance, r_swing, DT], device=device)
-    phase, norm, swing = _outputs(n, device)
-    wp.launch(gait_phase, (n, 4), inputs=[t, theta, t_stance, r_swing, phase, norm, swing],
-              device=device)
+        wp.launch(gait_advance, n, inputs=[g, DT], device=device)
+    wp.launch(gait_phase, (n, 4), inputs=[g], device=device)
     th, ts, rs = _params_np(names)
     t_step = ts / (1.0 - rs)
     assert np.all((t.numpy() >= 0.0) & (t.numpy() < t_step))
@@ -182,14 +170,12 @@ def test_graph_capture(device):
     """advance + phase captured once and replayed == the same launches run eagerly."""
     names = ["walk", "trot", "bound"] * 3
     n = len(names)
-    theta, t_stance, r_swing = gait_arrays(names, n, device)
-    t = wp.zeros(n, dtype=float, device=device)
-    phase, norm, swing = _outputs(n, device)
+    g = gait_state(names, n, device)
+    t, phase = g.t, g.phase
 
     def step():
-        wp.launch(gait_advance, n, inputs=[t, t_stance, r_swing, DT], device=device)
-        wp.launch(gait_phase, (n, 4), inputs=[t, theta, t_stance, r_swing, phase, norm, swing],
-                  device=device)
+        wp.launch(gait_advance, n, inputs=[g, DT], device=device)
+        wp.launch(gait_phase, (n, 4), inputs=[g], device=device)
 
     step()  # load the module before capture
     with wp.ScopedCapture(device=device) as cap:
