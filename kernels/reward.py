@@ -29,6 +29,8 @@ from typing import TYPE_CHECKING
 
 import warp as wp
 
+from kresl_warp.kernels.state import RobotView, StepOutcome
+
 if TYPE_CHECKING:
     from kresl_warp.envs.config import RewardConfig
 
@@ -117,35 +119,22 @@ def heading_planar(v: wp.vec3, yaw: float) -> wp.vec2:
 
 
 @wp.kernel
-def reward_kernel(
-    root_tf: wp.array[wp.transform],
-    root_vel: wp.array[wp.spatial_vector],
-    command: wp.array2d[float],
-    distance: wp.array[float],
-    fall: wp.array[wp.int32],
-    reached: wp.array[wp.int32],
-    params: RewardParams,
-    terms: wp.array2d[float],
-    reward: wp.array[float],
-):
+def reward_kernel(robot: RobotView, command: wp.array2d[float], params: RewardParams, outcome: StepOutcome):
     """Reward of one control step. Launch with ``dim=num_envs``.
 
     Args:
-        root_tf: trunk pose ``[p, q_xyzw]`` (world). Shape: (num_envs,)
-        root_vel: trunk velocity (linear, angular), world frame. Shape: (num_envs,)
+        robot: trunk pose ``[p, q_xyzw]`` (world) and velocity (linear, angular), world frame.
         command: ``(vx, vy, yaw_rate)`` the robot was tracking this step, heading frame.
             Shape: (num_envs, 3)
-        distance: planar distance to the target after the step [m]. Shape: (num_envs,)
-        fall: 1 where the robot fell this step. Shape: (num_envs,), int32
-        reached: 1 where the target was reached this step. Shape: (num_envs,), int32
         params: :class:`RewardParams`.
-        terms: out, weighted terms in :data:`TERM_NAMES` order. Shape: (num_envs, 7)
-        reward: out, sum of the terms. Shape: (num_envs,)
+        outcome: this step's ``distance`` (planar, to the target, after the step [m]), ``fall``
+            and ``reached`` flags; out ``terms`` (weighted, in :data:`TERM_NAMES` order,
+            (num_envs, 7)) and ``reward`` (their sum, (num_envs,)).
     """
     i = wp.tid()
-    q = wp.transform_get_rotation(root_tf[i])
-    v = wp.spatial_top(root_vel[i])
-    w = wp.spatial_bottom(root_vel[i])
+    q = wp.transform_get_rotation(robot.root_tf[i])
+    v = wp.spatial_top(robot.root_vel[i])
+    w = wp.spatial_bottom(robot.root_vel[i])
 
     vp = heading_planar(v, quat_heading(q))
     ex = command[i, 0] - vp[0]
@@ -159,7 +148,7 @@ def reward_kernel(
     eg = g - wp.vec3(0.0, 0.0, -1.0)
     t_up = params.w_upright * rbf(wp.dot(eg, eg), params.q_upright)
 
-    d = distance[i]
+    d = outcome.distance[i]
     t_dist = params.w_distance * rbf(d * d, params.q_distance)
 
     pitch = quat_pitch(q)
@@ -167,12 +156,13 @@ def reward_kernel(
     t_rp = params.w_roll_pitch * rbf(pitch * pitch + roll * roll, params.q_roll_pitch)
 
     t_fall = 0.0
-    if fall[i] != 0:
+    if outcome.fall[i] != 0:
         t_fall = params.fall_penalty
     t_target = 0.0
-    if reached[i] != 0:
+    if outcome.reached[i] != 0:
         t_target = params.target_bonus
 
+    terms = outcome.terms
     terms[i, 0] = t_lin
     terms[i, 1] = t_ang
     terms[i, 2] = t_up
@@ -180,4 +170,4 @@ def reward_kernel(
     terms[i, 4] = t_rp
     terms[i, 5] = t_fall
     terms[i, 6] = t_target
-    reward[i] = t_lin + t_ang + t_up + t_dist + t_rp + t_fall + t_target
+    outcome.reward[i] = t_lin + t_ang + t_up + t_dist + t_rp + t_fall + t_target

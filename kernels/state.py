@@ -1,7 +1,7 @@
 """The device state the step path's kernels share, as Warp structs.
 
 Each struct groups arrays that always travel together. It is built once by the object owning
-the arrays (:class:`~kresl_warp.sim.World`) and passed
+the arrays (:class:`~kresl_warp.sim.World`, the residual env, the evaluation runners) and passed
 whole to every kernel that needs any of them; a captured graph holds it by value, so its arrays
 are never reallocated afterwards (they are assigned, copied into, or zeroed in place).
 
@@ -9,7 +9,11 @@ are never reallocated afterwards (they are assigned, copied into, or zeroed in p
   env's lie (``World.joints``, one per state: the substeps alternate ``state_0`` and ``state_1``).
 * :class:`TrunkState`: the trunk bodies' poses in one Newton state (``World.trunks``, likewise).
 * :class:`PDTargets`: what the PD controller tracks (``World.pd_targets``).
+* :class:`RobotView`: trunk pose, velocity and leg joints, zero-copy views of ``state_0``
+  (``World.robot``).
 * :class:`StartPose`: where :meth:`World.reset` puts an env (``World.start``).
+* :class:`EpisodeState`, :class:`StepOutcome`: the per-env episode bookkeeping carried over
+  steps, and what one step did (``kresl_warp.envs.episode``).
 """
 
 from __future__ import annotations
@@ -65,6 +69,20 @@ class PDTargets:
 
 
 @wp.struct
+class RobotView:
+    """Trunk and legs of every env: strided zero-copy views of the world's ``state_0``."""
+
+    root_tf: wp.array[wp.transform]
+    """Trunk pose ``[p, q_xyzw]`` (world). Shape: (num_envs,)."""
+    root_vel: wp.array[wp.spatial_vector]
+    """Trunk (COM linear, angular) velocity, world frame. Shape: (num_envs,)."""
+    joint_pos: wp.array2d[float]
+    """Leg joint angles q [rad]. Shape: (num_envs, 12)."""
+    joint_vel: wp.array2d[float]
+    """Leg joint velocities qd [rad/s]. Shape: (num_envs, 12)."""
+
+
+@wp.struct
 class StartPose:
     """Where a reset puts each env."""
 
@@ -72,6 +90,44 @@ class StartPose:
     """Trunk origin (world) [m]. Shape: (num_envs,)."""
     yaw: wp.array[float]
     """Heading [rad]. Shape: (num_envs,)."""
+
+
+@wp.struct
+class EpisodeState:
+    """Per-env episode bookkeeping carried from step to step."""
+
+    episode_index: wp.array[wp.int32]
+    """Episodes started per env (the respawn draw counter). Shape: (num_envs,)."""
+    episode_step: wp.array[wp.int32]
+    """Control steps into the episode, this one included. Shape: (num_envs,)."""
+    contact_run: wp.array[wp.int32]
+    """Consecutive steps with trunk or thigh contact. Shape: (num_envs,)."""
+    targets_reached: wp.array[wp.int32]
+    """Targets reached in the episode. Shape: (num_envs,)."""
+    ground_z: wp.array[float]
+    """Ground height at the episode's start [m]. Shape: (num_envs,)."""
+
+
+@wp.struct
+class StepOutcome:
+    """What one control step did to each env's episode: the fall test's flags, then the reward."""
+
+    distance: wp.array[float]
+    """Planar distance to the target after the step [m]. Shape: (num_envs,)."""
+    reached: wp.array[wp.int32]
+    """1 where the target was reached this step. Shape: (num_envs,)."""
+    fall: wp.array[wp.int32]
+    """1 where the robot fell this step. Shape: (num_envs,)."""
+    timeout: wp.array[wp.int32]
+    """1 where the episode was truncated this step (time-out or blow-up). Shape: (num_envs,)."""
+    done: wp.array[wp.int32]
+    """1 where the episode ended this step (fall or time-out). Shape: (num_envs,)."""
+    need_target: wp.array[wp.int32]
+    """1 where a new target is to be drawn (reached or done). Shape: (num_envs,)."""
+    terms: wp.array2d[float]
+    """Weighted reward terms (``kernels.reward.TERM_NAMES``). Shape: (num_envs, 7)."""
+    reward: wp.array[float]
+    """Reward of the step. Shape: (num_envs,)."""
 
 
 def make_struct(cls, **arrays):

@@ -13,6 +13,7 @@ from __future__ import annotations
 import warp as wp
 
 from kresl_warp.kernels.command import quat_yaw
+from kresl_warp.kernels.state import RobotView
 
 UNBOUNDED = 1.0e6
 """Arena half-size meaning "no bound" [m]."""
@@ -28,7 +29,7 @@ def _inside(x: float, y: float, box: wp.vec3) -> bool:
 
 @wp.kernel
 def target_kernel(
-    root_tf: wp.array[wp.transform],
+    robot: RobotView,
     mask: wp.array[wp.int32],
     seed: int,
     r_min: float,
@@ -46,7 +47,7 @@ def target_kernel(
     arena centre. Launch with ``dim=num_envs``.
 
     Args:
-        root_tf: trunk pose. Shape: (num_envs,)
+        robot: the world's views; reads the trunk pose ``root_tf``.
         mask: envs that get a new target. Shape: (num_envs,), int32
         seed: random seed.
         r_min, r_max: distance range [m].
@@ -63,6 +64,7 @@ def target_kernel(
     state = wp.rand_init(seed, i)
     state = wp.rand_init(wp.randi(state), sample_count[i])
     sample_count[i] = sample_count[i] + 1
+    root_tf = robot.root_tf
     p = wp.transform_get_translation(root_tf[i])
     box = arena[i]
     found = int(0)

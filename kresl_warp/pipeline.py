@@ -119,7 +119,7 @@ class CommandGait:
         w = self.world
         m = w._all if mask is None else as_mask(mask, w.device)
         wp.launch(target_kernel, dim=w.num_envs,
-                  inputs=[w.root_tf, m, self.seed, self.target_range[0], self.target_range[1], float(uturn_prob),
+                  inputs=[w.robot, m, self.seed, self.target_range[0], self.target_range[1], float(uturn_prob),
                           float(uturn_spread), self.arena],
                   outputs=[self.sample_count, self.target], device=w.device)
 

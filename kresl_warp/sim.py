@@ -22,7 +22,7 @@ import warp as wp
 from kresl_warp.config import NUM_JOINTS, PDConfig, PushConfig, SimConfig, STAND_Q, LEG_NAMES
 from kresl_warp.kernels.pd import pd_kernel
 from kresl_warp.kernels.push import PushState, apply_push_kernel, push_schedule_kernel, start_push_kernel
-from kresl_warp.kernels.state import JointState, PDTargets, StartPose, TrunkState, make_struct
+from kresl_warp.kernels.state import JointState, PDTargets, RobotView, StartPose, TrunkState, make_struct
 
 wp.config.log_level = wp.LOG_WARNING
 
@@ -400,6 +400,9 @@ class World:
         self.pd_targets = make_struct(PDTargets, q_target=self.q_target, kp_scale=self.kp_scale,
                                       kd_scale=self.kd_scale, tau_ff=self.tau_ff)
         """``q_target``, ``kp_scale``, ``kd_scale``, ``tau_ff`` as one :class:`~kresl_warp.kernels.state.PDTargets`."""
+        self.robot = make_struct(RobotView, root_tf=self.root_tf, root_vel=self.root_vel, joint_pos=self.joint_pos,
+                                 joint_vel=self.joint_vel)
+        """``root_tf``, ``root_vel``, ``joint_pos``, ``joint_vel`` as one :class:`~kresl_warp.kernels.state.RobotView`."""
         self.start = make_struct(StartPose, pos=self.reset_pos, yaw=self.reset_yaw)
         """``reset_pos``, ``reset_yaw`` as one :class:`~kresl_warp.kernels.state.StartPose`."""
         self.push_state = make_struct(PushState, enabled=self.push_enabled, next_push=self.next_push,

@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 import warp as wp
+from helpers import robot_view
 
 from kresl_warp.config import TARGET_DISTANCE, CommandConfig
 from kresl_warp.kernels.command import (
@@ -138,7 +139,7 @@ def sample_targets(pose_np, mask, seed, count, target, device):
     root_tf = wp.array(np.asarray(pose_np, np.float32), dtype=wp.transform, device=device)
     arena = wp.array(np.tile(np.array([0.0, 0.0, UNBOUNDED], np.float32), (n, 1)), dtype=wp.vec3, device=device)
     wp.launch(target_kernel, n, device=device,
-              inputs=[root_tf, mask, seed, TARGET_DISTANCE[0], TARGET_DISTANCE[1], 0.0, 0.0, arena, count, target])
+              inputs=[robot_view(root_tf=root_tf), mask, seed, TARGET_DISTANCE[0], TARGET_DISTANCE[1], 0.0, 0.0, arena, count, target])
 
 
 # ----------------------------------------------------------------------------------------------

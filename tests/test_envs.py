@@ -15,6 +15,7 @@ import pytest
 import torch
 import warp as wp
 from conftest import DEVICES
+from helpers import robot_view
 
 from kresl_warp.errors import BadInput
 from kresl_warp.config import STAND_Q, SimConfig
@@ -22,6 +23,7 @@ from kresl_warp.envs import OBS_DIM, NominalPrior, ResidualEnvConfig, RewardConf
 from kresl_warp.envs import episode as ep
 from kresl_warp.kernels import targets as tg
 from kresl_warp.kernels.reward import NUM_TERMS, TERM_NAMES, reward_kernel, reward_params
+from kresl_warp.kernels.state import StartPose, make_struct
 
 # ----------------------------------------------------------------------------------------------
 # NumPy twin of the reward
@@ -67,17 +69,17 @@ def _launch_reward(device, quat, pos, lin, ang, command, distance, fall, reached
     n = len(quat)
     tf = wp.array(np.concatenate([pos, quat], 1).astype(np.float32), dtype=wp.transform, device=device)
     vel = wp.array(np.concatenate([lin, ang], 1).astype(np.float32), dtype=wp.spatial_vector, device=device)
-    terms = wp.zeros((n, NUM_TERMS), dtype=float, device=device)
-    reward = wp.zeros(n, dtype=float, device=device)
+    _, out = ep.episode_state(n, device)
+    out.distance.assign(distance.astype(np.float32))
+    out.fall.assign(fall.astype(np.int32))
+    out.reached.assign(reached.astype(np.int32))
     wp.launch(
         reward_kernel, dim=n, device=device,
-        inputs=[tf, vel, wp.array(command.astype(np.float32), dtype=float, device=device),
-                wp.array(distance.astype(np.float32), dtype=float, device=device),
-                wp.array(fall.astype(np.int32), dtype=wp.int32, device=device),
-                wp.array(reached.astype(np.int32), dtype=wp.int32, device=device), reward_params(cfg)],
-        outputs=[terms, reward],
+        inputs=[robot_view(root_tf=tf, root_vel=vel), wp.array(command.astype(np.float32), dtype=float, device=device),
+                reward_params(cfg)],
+        outputs=[out],
     )
-    return terms.numpy(), reward.numpy()
+    return out.terms.numpy(), out.reward.numpy()
 
 
 def test_reward_matches_numpy(device):
@@ -185,16 +187,15 @@ def test_spawn_and_targets_on_the_training_mix(device):
     plan = ep.SpawnPlan.for_terrain(mix, margin=0.5)
     assert plan.arena_half == 3.5 and plan.frac_a == 0.75
     n = 4000
-    pts, pool_a, pool_b = plan.to_device(device)
+    spawn = plan.to_device(device)
     ones = wp.ones(n, dtype=wp.int32, device=device)
-    index = wp.zeros(n, dtype=wp.int32, device=device)
+    episode, _ = ep.episode_state(n, device)
+    index = episode.episode_index
     pos = wp.zeros(n, dtype=wp.vec3, device=device)
     yaw = wp.zeros(n, dtype=float, device=device)
-    ground = wp.zeros(n, dtype=float, device=device)
     arena = wp.zeros(n, dtype=wp.vec3, device=device)
-    wp.launch(ep.respawn_kernel, dim=n, device=device,
-              inputs=[ones, 7, pts, pool_a, pool_b, plan.frac_a, plan.arena_half, 0.3],
-              outputs=[index, pos, yaw, ground, arena])
+    wp.launch(ep.respawn_kernel, dim=n, device=device, inputs=[ones, 7, spawn, 0.3],
+              outputs=[episode, make_struct(StartPose, pos=pos, yaw=yaw), arena])
     p = pos.numpy()
     tile = mix.tile_of(p[:, :2])
     np.testing.assert_allclose(p[:, :2], mix.tile_centres[tile, :2], atol=1e-4)
@@ -215,7 +216,8 @@ def test_spawn_and_targets_on_the_training_mix(device):
     target = wp.zeros((n, 2), dtype=float, device=device)
     count = wp.zeros(n, dtype=wp.int32, device=device)
     wp.launch(tg.target_kernel, dim=n, device=device,
-              inputs=[wp.array(tf, dtype=wp.transform, device=device), ones, 3, 2.5, 4.0, 0.0, 0.5, arena],
+              inputs=[robot_view(root_tf=wp.array(tf, dtype=wp.transform, device=device)), ones, 3, 2.5, 4.0, 0.0,
+                      0.5, arena],
               outputs=[count, target])
     t = target.numpy()
     a = arena.numpy()
@@ -235,8 +237,8 @@ def test_uturn_targets_lie_behind(device):
     arena = wp.array(np.tile([0.0, 0.0, 1e6], (n, 1)).astype(np.float32), dtype=wp.vec3, device=device)
     target = wp.zeros((n, 2), dtype=float, device=device)
     wp.launch(tg.target_kernel, dim=n, device=device,
-              inputs=[wp.array(tf, dtype=wp.transform, device=device), wp.ones(n, dtype=wp.int32, device=device),
-                      5, 2.5, 4.0, p, spread, arena],
+              inputs=[robot_view(root_tf=wp.array(tf, dtype=wp.transform, device=device)),
+                      wp.ones(n, dtype=wp.int32, device=device), 5, 2.5, 4.0, p, spread, arena],
               outputs=[wp.zeros(n, dtype=wp.int32, device=device), target])
     t = target.numpy()
     bearing = np.arctan2(t[:, 1], t[:, 0]) - yaw
@@ -438,12 +440,12 @@ def test_fall_height_is_measured_against_the_feet():
     tf = wp.array([wp.transform(wp.vec3(0.0, 0.0, -0.25), wp.quat_identity())] * 2, dtype=wp.transform, device="cpu")
     zeros = wp.zeros(2, dtype=wp.int32, device="cpu")
     target = wp.array(np.full((2, 2), 5.0, np.float32), dtype=float, device="cpu")
-    outs = [wp.zeros(2, dtype=wp.int32, device="cpu"), wp.zeros(2, dtype=wp.int32, device="cpu"),
-            wp.zeros(2, dtype=float, device="cpu")] + [wp.zeros(2, dtype=wp.int32, device="cpu") for _ in range(4)]
+    episode, outcome = ep.episode_state(2, "cpu")
     wp.launch(ep.termination_kernel, dim=2,
-              inputs=[tf, q, zeros, zeros, target, 0.5, f.min_height, float(np.cos(np.radians(f.max_tilt_deg))),
-                      f.contact_steps, 1000], outputs=outs, device="cpu")
-    assert list(outs[4].numpy()) == [0, 1]
+              inputs=[robot_view(root_tf=tf, joint_pos=q), zeros, zeros, target, 0.5, f.min_height,
+                      float(np.cos(np.radians(f.max_tilt_deg))), f.contact_steps, 1000],
+              outputs=[episode, outcome], device="cpu")
+    assert list(outcome.fall.numpy()) == [0, 1]
 
 
 def episode_stats_np(done, fall, timeout, blown_up, reached, episode_step, terms, reward, targets_reached):
@@ -486,12 +488,14 @@ def test_episode_stats_match_numpy(device):
     reward = terms.sum(1).astype(np.float32)
     i32 = lambda a: wp.array(a, dtype=wp.int32, device=device)  # noqa: E731
     f32 = lambda a: wp.array(a, dtype=float, device=device)  # noqa: E731
-    terms_w, reward_w, tr_w = f32(terms), f32(reward), i32(targets_reached)
-    need = wp.zeros(n, dtype=wp.int32, device=device)
+    episode, outcome = ep.episode_state(n, device)
+    episode.episode_step, episode.targets_reached = i32(episode_step), i32(targets_reached)
+    outcome.done, outcome.fall, outcome.timeout, outcome.reached = i32(done), i32(fall), i32(timeout), i32(reached)
+    outcome.terms, outcome.reward = f32(terms), f32(reward)
+    terms_w, reward_w, tr_w, need = outcome.terms, outcome.reward, episode.targets_reached, outcome.need_target
     stats = wp.zeros((n, ep.NUM_STATS), dtype=float, device=device)
-    wp.launch(ep.episode_stats_kernel, dim=n, device=device,
-              inputs=[i32(done), i32(fall), i32(timeout), i32(blown_up), i32(reached), i32(episode_step)],
-              outputs=[terms_w, reward_w, tr_w, need, stats])
+    wp.launch(ep.episode_stats_kernel, dim=n, device=device, inputs=[i32(blown_up)],
+              outputs=[episode, outcome, stats])
     ref = episode_stats_np(done, fall, timeout, blown_up, reached, episode_step, terms, reward, targets_reached)
     assert ep.STAT_NAMES[2:2 + NUM_TERMS] == TERM_NAMES
     np.testing.assert_allclose(stats.numpy(), ref[0], rtol=1e-6, atol=1e-6)

@@ -24,6 +24,7 @@ import warp as wp
 
 from kresl_warp.kernels.ik import leg_fk
 from kresl_warp.kernels.reward import NUM_TERMS, TERM_NAMES
+from kresl_warp.kernels.state import EpisodeState, RobotView, StartPose, StepOutcome, make_struct
 from kresl_warp.kernels.targets import UNBOUNDED
 
 STAT_NAMES = (
@@ -59,6 +60,34 @@ _EPISODE_STEPS = wp.constant(STAT_NAMES.index("episode_steps"))
 _NUM_TERMS = wp.constant(NUM_TERMS)
 
 
+def episode_state(num_envs: int, device) -> tuple[EpisodeState, StepOutcome]:
+    """A zeroed :class:`~kresl_warp.kernels.state.EpisodeState` and
+    :class:`~kresl_warp.kernels.state.StepOutcome` for ``num_envs`` envs on ``device``."""
+    zeros = lambda dtype, shape=num_envs: wp.zeros(shape, dtype=dtype, device=device)  # noqa: E731
+    episode = make_struct(EpisodeState, episode_index=zeros(wp.int32), episode_step=zeros(wp.int32),
+                          contact_run=zeros(wp.int32), targets_reached=zeros(wp.int32), ground_z=zeros(float))
+    outcome = make_struct(StepOutcome, distance=zeros(float), reached=zeros(wp.int32), fall=zeros(wp.int32),
+                          timeout=zeros(wp.int32), done=zeros(wp.int32), need_target=zeros(wp.int32),
+                          terms=zeros(float, (num_envs, NUM_TERMS)), reward=zeros(float))
+    return episode, outcome
+
+
+@wp.struct
+class SpawnPoints:
+    """A :class:`SpawnPlan` on the device (:meth:`SpawnPlan.to_device`)."""
+
+    points: wp.array[wp.vec3]
+    """Spawn points (x, y, ground z) [m]. Shape: (K,)."""
+    pool_a: wp.array[wp.int32]
+    """Indices into ``points`` drawn with probability ``frac_a`` (non-empty). Shape: (Ka,)."""
+    pool_b: wp.array[wp.int32]
+    """Indices into ``points`` drawn otherwise (non-empty). Shape: (Kb,)."""
+    frac_a: float
+    """Probability of drawing from ``pool_a``."""
+    arena_half: float
+    """Half side of the square the episode's targets stay in [m]."""
+
+
 # ----------------------------------------------------------------------------------------------
 # Post step
 # ----------------------------------------------------------------------------------------------
@@ -66,8 +95,7 @@ _NUM_TERMS = wp.constant(NUM_TERMS)
 
 @wp.kernel
 def termination_kernel(
-    root_tf: wp.array[wp.transform],
-    joint_pos: wp.array2d[float],
+    robot: RobotView,
     body_contact: wp.array[wp.int32],
     blown_up: wp.array[wp.int32],
     target: wp.array2d[float],
@@ -76,13 +104,8 @@ def termination_kernel(
     min_up_z: float,
     contact_steps: int,
     max_steps: int,
-    contact_run: wp.array[wp.int32],
-    episode_step: wp.array[wp.int32],
-    distance: wp.array[float],
-    reached: wp.array[wp.int32],
-    fall: wp.array[wp.int32],
-    timeout: wp.array[wp.int32],
-    done: wp.array[wp.int32],
+    episode: EpisodeState,
+    outcome: StepOutcome,
 ):
     """Falls, time-outs and target distance after the physics. Launch with ``dim=num_envs``.
 
@@ -94,38 +117,36 @@ def termination_kernel(
     ``episode_step`` counts this step; the episode times out at ``max_steps``.
 
     Args:
-        root_tf: trunk pose. Shape: (num_envs,)
-        joint_pos: leg joint angles. Shape: (num_envs, 12)
+        robot: trunk pose and leg joint angles (the world's views).
         body_contact: trunk or thigh contact (World.body_contact). Shape: (num_envs,), int32
         blown_up: the world reset this env this step. Shape: (num_envs,), int32
         target: planar target (world) [m]. Shape: (num_envs, 2)
         d_min: reach radius [m].
         min_height, min_up_z, contact_steps: fall thresholds (:class:`FallConfig`).
         max_steps: control steps per episode.
-        contact_run: in/out consecutive body-contact steps. Shape: (num_envs,), int32
-        episode_step: in/out steps into the episode. Shape: (num_envs,), int32
-        distance: out, planar distance to the target [m]. Shape: (num_envs,)
-        reached: out, 1 when ``distance <= d_min``. Shape: (num_envs,), int32
-        fall, timeout, done: out flags (done = fall or timeout). Shape: (num_envs,), int32
+        episode: in/out ``contact_run`` (consecutive body-contact steps) and ``episode_step``.
+        outcome: out ``distance`` (planar, to the target [m]), ``reached`` (``distance <= d_min``),
+            ``fall``, ``timeout``, ``done`` (fall or timeout).
     """
     i = wp.tid()
-    tf = root_tf[i]
+    tf = robot.root_tf[i]
     p = wp.transform_get_translation(tf)
     up = wp.quat_rotate(wp.transform_get_rotation(tf), wp.vec3(0.0, 0.0, 1.0))
     dx = target[i, 0] - p[0]
     dy = target[i, 1] - p[1]
     d = wp.sqrt(dx * dx + dy * dy)
-    step = episode_step[i] + 1
-    episode_step[i] = step
+    step = episode.episode_step[i] + 1
+    episode.episode_step[i] = step
 
     run = int(0)
     if body_contact[i] != 0:
-        run = contact_run[i] + 1
-    contact_run[i] = run
+        run = episode.contact_run[i] + 1
+    episode.contact_run[i] = run
 
     z_foot = float(1.0e9)
     for leg in range(4):
-        q = wp.vec3(joint_pos[i, 3 * leg], joint_pos[i, 3 * leg + 1], joint_pos[i, 3 * leg + 2])
+        j = 3 * leg
+        q = wp.vec3(robot.joint_pos[i, j], robot.joint_pos[i, j + 1], robot.joint_pos[i, j + 2])
         z_foot = wp.min(z_foot, wp.transform_point(tf, leg_fk(leg, q))[2])
 
     f = int(0)
@@ -140,25 +161,18 @@ def termination_kernel(
             t = 1
         if d <= d_min:
             r = 1
-    distance[i] = d
-    reached[i] = r
-    fall[i] = f
-    timeout[i] = t
-    done[i] = wp.where(f != 0 or t != 0, 1, 0)
+    outcome.distance[i] = d
+    outcome.reached[i] = r
+    outcome.fall[i] = f
+    outcome.timeout[i] = t
+    outcome.done[i] = wp.where(f != 0 or t != 0, 1, 0)
 
 
 @wp.kernel
 def episode_stats_kernel(
-    done: wp.array[wp.int32],
-    fall: wp.array[wp.int32],
-    timeout: wp.array[wp.int32],
     blown_up: wp.array[wp.int32],
-    reached: wp.array[wp.int32],
-    episode_step: wp.array[wp.int32],
-    terms: wp.array2d[float],
-    reward: wp.array[float],
-    targets_reached: wp.array[wp.int32],
-    need_target: wp.array[wp.int32],
+    episode: EpisodeState,
+    outcome: StepOutcome,
     stats: wp.array2d[float],
 ):
     """Accumulate statistics (columns :data:`STAT_NAMES`). Launch with ``dim=num_envs``.
@@ -167,25 +181,26 @@ def episode_stats_kernel(
     reached and no fall (blown-up episodes never succeed). ``need_target`` = reached or done.
 
     Args:
-        done, fall, timeout, blown_up, reached: this step's flags. Shape: (num_envs,), int32
-        episode_step: steps into the episode, this one included. Shape: (num_envs,), int32
-        terms: in/out reward terms. Shape: (num_envs, NUM_TERMS)
-        reward: in/out reward. Shape: (num_envs,)
-        targets_reached: in/out targets reached this episode. Shape: (num_envs,), int32
-        need_target: out, draw a new target. Shape: (num_envs,), int32
+        blown_up: the world reset this env this step. Shape: (num_envs,), int32
+        episode: ``episode_step`` (this step included); in/out ``targets_reached``.
+        outcome: this step's flags; in/out ``terms`` and ``reward`` (zeroed where blown up);
+            out ``need_target``.
         stats: in/out per-env sums. Shape: (num_envs, NUM_STATS)
     """
     i = wp.tid()
+    done = outcome.done
+    fall = outcome.fall
+    terms = outcome.terms
     if blown_up[i] != 0:
         for k in range(_NUM_TERMS):
             terms[i, k] = 0.0
-        reward[i] = 0.0
+        outcome.reward[i] = 0.0
     stats[i, _STEPS] = stats[i, _STEPS] + 1.0
-    stats[i, _REWARD] = stats[i, _REWARD] + reward[i]
+    stats[i, _REWARD] = stats[i, _REWARD] + outcome.reward[i]
     for k in range(_NUM_TERMS):
         stats[i, _TERMS + k] = stats[i, _TERMS + k] + terms[i, k]
-    n = targets_reached[i] + reached[i]
-    targets_reached[i] = n
+    n = episode.targets_reached[i] + outcome.reached[i]
+    episode.targets_reached[i] = n
     if done[i] != 0:
         stats[i, _EPISODES] = stats[i, _EPISODES] + 1.0
         if n > 2 and fall[i] == 0 and blown_up[i] == 0:
@@ -194,78 +209,68 @@ def episode_stats_kernel(
         if blown_up[i] != 0:
             stats[i, _BLOWUPS] = stats[i, _BLOWUPS] + 1.0
         else:
-            stats[i, _TIMEOUTS] = stats[i, _TIMEOUTS] + float(timeout[i])
+            stats[i, _TIMEOUTS] = stats[i, _TIMEOUTS] + float(outcome.timeout[i])
         stats[i, _EPISODE_TARGETS] = stats[i, _EPISODE_TARGETS] + float(n)
-        stats[i, _EPISODE_STEPS] = stats[i, _EPISODE_STEPS] + float(episode_step[i])
-    need_target[i] = wp.where(reached[i] != 0 or done[i] != 0, 1, 0)
+        stats[i, _EPISODE_STEPS] = stats[i, _EPISODE_STEPS] + float(episode.episode_step[i])
+    outcome.need_target[i] = wp.where(outcome.reached[i] != 0 or done[i] != 0, 1, 0)
 
 
 @wp.kernel
-def clear_episode_kernel(
-    mask: wp.array[wp.int32],
-    episode_step: wp.array[wp.int32],
-    targets_reached: wp.array[wp.int32],
-    contact_run: wp.array[wp.int32],
-):
-    """Zero the per-episode counters where ``mask != 0``. Launch with ``dim=num_envs``."""
+def clear_episode_kernel(mask: wp.array[wp.int32], episode: EpisodeState):
+    """Zero the per-episode counters (``episode_step``, ``targets_reached``, ``contact_run``) where
+    ``mask != 0``. Launch with ``dim=num_envs``."""
     i = wp.tid()
     if mask[i] != 0:
-        episode_step[i] = 0
-        targets_reached[i] = 0
-        contact_run[i] = 0
+        episode.episode_step[i] = 0
+        episode.targets_reached[i] = 0
+        episode.contact_run[i] = 0
 
 
 @wp.kernel
 def respawn_kernel(
     mask: wp.array[wp.int32],
     seed: int,
-    points: wp.array[wp.vec3],
-    pool_a: wp.array[wp.int32],
-    pool_b: wp.array[wp.int32],
-    frac_a: float,
-    arena_half: float,
+    spawn: SpawnPoints,
     init_height: float,
-    episode_index: wp.array[wp.int32],
-    reset_pos: wp.array[wp.vec3],
-    reset_yaw: wp.array[float],
-    ground_z: wp.array[float],
+    episode: EpisodeState,
+    start: StartPose,
     arena: wp.array[wp.vec3],
 ):
     """Draw the next episode's start for envs with ``mask != 0``. Launch with ``dim=num_envs``.
 
-    With probability ``frac_a`` a point of ``pool_a`` (e.g. bumps tiles), else of ``pool_b``
-    (Perlin tiles), uniformly; a uniform heading. The start is ``init_height`` above the point.
+    With probability ``spawn.frac_a`` a point of ``spawn.pool_a`` (e.g. bumps tiles), else of
+    ``spawn.pool_b`` (Perlin tiles), uniformly; a uniform heading. The start is ``init_height``
+    above the point.
 
     Args:
         mask: envs to respawn. Shape: (num_envs,), int32
         seed: random seed.
-        points: spawn points (x, y, ground z) [m]. Shape: (K,)
-        pool_a, pool_b: indices into ``points`` (non-empty). Shapes: (Ka,), (Kb,), int32
-        frac_a: probability of drawing from ``pool_a``.
-        arena_half: half side of the square the episode's targets stay in [m].
+        spawn: the terrain's spawn points and pools (:class:`SpawnPoints`).
         init_height: trunk height above the ground at reset [m].
-        episode_index: in/out episodes started per env (the draw counter). Shape: (num_envs,), int32
-        reset_pos: out, the world's reset position. Shape: (num_envs,)
-        reset_yaw: out, the world's reset heading [rad]. Shape: (num_envs,)
-        ground_z: out, ground height at the start [m]. Shape: (num_envs,)
-        arena: out, target square (centre x, centre y, half side) [m]. Shape: (num_envs,)
+        episode: in/out ``episode_index`` (the draw counter); out ``ground_z`` (ground height at
+            the start [m]).
+        start: out, the world's reset position and heading.
+        arena: out, target square (centre x, centre y, half side ``spawn.arena_half``) [m].
+            Shape: (num_envs,)
     """
     i = wp.tid()
     if mask[i] == 0:
         return
     state = wp.rand_init(seed, i)
-    state = wp.rand_init(wp.randi(state), episode_index[i])
-    episode_index[i] = episode_index[i] + 1
+    state = wp.rand_init(wp.randi(state), episode.episode_index[i])
+    episode.episode_index[i] = episode.episode_index[i] + 1
+    pool_a = spawn.pool_a
+    pool_b = spawn.pool_b
     k = int(0)
-    if wp.randf(state) < frac_a:
+    if wp.randf(state) < spawn.frac_a:
         k = pool_a[wp.min(int(wp.randf(state) * float(pool_a.shape[0])), pool_a.shape[0] - 1)]
     else:
         k = pool_b[wp.min(int(wp.randf(state) * float(pool_b.shape[0])), pool_b.shape[0] - 1)]
-    pt = points[k]
-    reset_pos[i] = wp.vec3(pt[0], pt[1], pt[2] + init_height)
-    reset_yaw[i] = wp.pi * (2.0 * wp.randf(state) - 1.0)
-    ground_z[i] = pt[2]
-    arena[i] = wp.vec3(pt[0], pt[1], arena_half)
+    pt = spawn.points[k]
+    start.pos[i] = wp.vec3(pt[0], pt[1], pt[2] + init_height)
+    start.yaw[i] = wp.pi * (2.0 * wp.randf(state) - 1.0)
+    episode.ground_z[i] = pt[2]
+    arena[i] = wp.vec3(pt[0], pt[1], spawn.arena_half)
 
 
 @wp.kernel
@@ -273,22 +278,21 @@ def plan_respawn_kernel(
     mask: wp.array[wp.int32],
     starts: wp.array[wp.vec4],
     init_height: float,
-    episode_index: wp.array[wp.int32],
-    reset_pos: wp.array[wp.vec3],
-    reset_yaw: wp.array[float],
-    ground_z: wp.array[float],
+    episode: EpisodeState,
+    start: StartPose,
     arena: wp.array[wp.vec3],
 ):
     """Evaluation counterpart of :data:`respawn_kernel`: every episode of env ``i`` starts at the
-    planned ``starts[i] = (x, y, ground z, yaw)``, targets unbounded. Launch with ``dim=num_envs``."""
+    planned ``starts[i] = (x, y, ground z, yaw)`` (num_envs,), targets unbounded. Launch with
+    ``dim=num_envs``."""
     i = wp.tid()
     if mask[i] == 0:
         return
-    episode_index[i] = episode_index[i] + 1
+    episode.episode_index[i] = episode.episode_index[i] + 1
     s = starts[i]
-    reset_pos[i] = wp.vec3(s[0], s[1], s[2] + init_height)
-    reset_yaw[i] = s[3]
-    ground_z[i] = s[2]
+    start.pos[i] = wp.vec3(s[0], s[1], s[2] + init_height)
+    start.yaw[i] = s[3]
+    episode.ground_z[i] = s[2]
     arena[i] = wp.vec3(s[0], s[1], UNBOUNDED)
 
 
@@ -335,10 +339,13 @@ class SpawnPlan:
         everything = np.arange(len(pts), dtype=np.int32)
         return cls(pts, everything, everything, 1.0, UNBOUNDED)
 
-    def to_device(self, device) -> tuple[wp.array, wp.array, wp.array]:
-        """``(points, pool_a, pool_b)`` as Warp arrays on ``device``."""
-        return (
-            wp.array(self.points.astype(np.float32), dtype=wp.vec3, device=device),
-            wp.array(self.pool_a.astype(np.int32), dtype=wp.int32, device=device),
-            wp.array(self.pool_b.astype(np.int32), dtype=wp.int32, device=device),
+    def to_device(self, device) -> SpawnPoints:
+        """The plan as a :class:`SpawnPoints` of Warp arrays on ``device``."""
+        return make_struct(
+            SpawnPoints,
+            points=wp.array(self.points.astype(np.float32), dtype=wp.vec3, device=device),
+            pool_a=wp.array(self.pool_a.astype(np.int32), dtype=wp.int32, device=device),
+            pool_b=wp.array(self.pool_b.astype(np.int32), dtype=wp.int32, device=device),
+            frac_a=float(self.frac_a),
+            arena_half=float(self.arena_half),
         )

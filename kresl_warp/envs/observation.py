@@ -28,6 +28,7 @@ import warp as wp
 from kresl_warp.config import NUM_JOINTS
 from kresl_warp.kernels.ik import leg_fk
 from kresl_warp.kernels.reward import heading_planar, quat_heading, quat_pitch, quat_roll
+from kresl_warp.kernels.state import RobotView
 
 OBS_TERMS = (
     ("base_lin_vel", 3),
@@ -87,11 +88,8 @@ def support_relative_com(q_rot: wp.quat, joints: wp.array2d[float], i: int) -> w
 
 @wp.kernel
 def observation_kernel(
-    root_tf: wp.array[wp.transform],
-    root_vel: wp.array[wp.spatial_vector],
+    robot: RobotView,
     command: wp.array2d[float],
-    joint_pos: wp.array2d[float],
-    joint_vel: wp.array2d[float],
     foot_contact: wp.array2d[wp.int32],
     fresh: wp.array[wp.int32],
     r_lpf: wp.array2d[float],
@@ -100,19 +98,18 @@ def observation_kernel(
     """Assemble the observation. Launch with ``dim=num_envs``.
 
     Args:
-        root_tf: trunk pose (world). Shape: (num_envs,)
-        root_vel: trunk (linear, angular) velocity, world frame. Shape: (num_envs,)
+        robot: trunk pose (world), (linear, angular) velocity (world frame), q and qd (strided
+            views are fine).
         command: ``(vx, vy, yaw_rate)``. Shape: (num_envs, 3)
-        joint_pos, joint_vel: q, qd (strided views are fine). Shape: (num_envs, 12)
         foot_contact: foot contact flags. Shape: (num_envs, 4), int32
         fresh: 1 for envs reset this step (their contacts read 0). Shape: (num_envs,), int32
         r_lpf: filtered residual [m]. Shape: (num_envs, 12)
         obs: out. Shape: (num_envs, 54)
     """
     i = wp.tid()
-    rot = wp.transform_get_rotation(root_tf[i])
-    vb = wp.quat_rotate_inv(rot, wp.spatial_top(root_vel[i]))
-    wb = wp.quat_rotate_inv(rot, wp.spatial_bottom(root_vel[i]))
+    rot = wp.transform_get_rotation(robot.root_tf[i])
+    vb = wp.quat_rotate_inv(rot, wp.spatial_top(robot.root_vel[i]))
+    wb = wp.quat_rotate_inv(rot, wp.spatial_bottom(robot.root_vel[i]))
     for k in range(3):
         obs[i, _LIN_VEL + k] = vb[k]
         obs[i, _ANG_VEL + k] = wb[k]
@@ -120,9 +117,9 @@ def observation_kernel(
     obs[i, _V_CMD + 1] = command[i, 1]
     obs[i, _YAW_CMD] = command[i, 2]
     for j in range(_NUM_JOINTS):
-        obs[i, _Q + j] = joint_pos[i, j]
-        obs[i, _QD + j] = joint_vel[i, j]
-    com = support_relative_com(rot, joint_pos, i)
+        obs[i, _Q + j] = robot.joint_pos[i, j]
+        obs[i, _QD + j] = robot.joint_vel[i, j]
+    com = support_relative_com(rot, robot.joint_pos, i)
     for k in range(3):
         obs[i, _COM + k] = com[k]
     obs[i, _PITCH] = quat_pitch(rot)

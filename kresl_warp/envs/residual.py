@@ -56,7 +56,7 @@ from kresl_warp.config import NUM_JOINTS, gait, to_dict
 from kresl_warp.envs import episode as ep
 from kresl_warp.envs.config import ResidualEnvConfig
 from kresl_warp.envs.observation import OBS_DIM, observation_kernel
-from kresl_warp.kernels.reward import NUM_TERMS, reward_kernel, reward_params
+from kresl_warp.kernels.reward import reward_kernel, reward_params
 from kresl_warp.pipeline import Pipeline, kernel_kind
 
 
@@ -147,7 +147,7 @@ class ResidualEnv(VecEnv):
         # episodes
         plan = ep.SpawnPlan.for_terrain(self.terrain, cfg.target_margin)
         self.spawn_plan = plan
-        self._spawn_points, self._pool_a, self._pool_b = plan.to_device(d)
+        self._spawn = plan.to_device(d)
         if self.plan is not None:
             starts, targets = (np.asarray(a, dtype=np.float32) for a in self.plan)
             if starts.shape != (n, 4) or targets.ndim != 3 or targets.shape[0] != n or targets.shape[2] != 2:
@@ -155,27 +155,15 @@ class ResidualEnv(VecEnv):
                                  f"{targets.shape}")
             self._plan_starts = wp.array(starts, dtype=wp.vec4, device=d)
             self._plan_targets = wp.array(targets, dtype=float, device=d)
-        self.episode_index = z(n, dtype=wp.int32, device=d)
-        self.episode_step = z(n, dtype=wp.int32, device=d)
-        """Control steps into the current episode. Shape: (num_envs,), int32."""
-        self.targets_reached = z(n, dtype=wp.int32, device=d)
-        """Targets reached in the current episode. Shape: (num_envs,), int32."""
-        self.contact_run = z(n, dtype=wp.int32, device=d)
-        self.ground_z = z(n, dtype=float, device=d)
-        self.distance = z(n, dtype=float, device=d)
-        """Planar distance to the target after the step [m]. Shape: (num_envs,)."""
-        self.reached = z(n, dtype=wp.int32, device=d)
-        self.fall = z(n, dtype=wp.int32, device=d)
-        """The robot fell this step. Shape: (num_envs,), int32."""
-        self.timeout = z(n, dtype=wp.int32, device=d)
-        """The episode was truncated this step (60 s or a blow-up). Shape: (num_envs,), int32."""
-        self.done = z(n, dtype=wp.int32, device=d)
-        """The episode ended this step (fall or time-out). Shape: (num_envs,), int32."""
-        self.need_target = z(n, dtype=wp.int32, device=d)
-        self.terms = z((n, NUM_TERMS), dtype=float, device=d)
-        """Weighted reward terms (``kernels.reward.TERM_NAMES``). Shape: (num_envs, 7)."""
-        self.reward = z(n, dtype=float, device=d)
-        """Reward of the step. Shape: (num_envs,)."""
+        self.episode, self.outcome = e, o = ep.episode_state(n, d)
+        """The episode bookkeeping (:class:`~kresl_warp.kernels.state.EpisodeState`) and the
+        step's outcome (:class:`~kresl_warp.kernels.state.StepOutcome`); their arrays are also
+        attributes: ``episode_step``, ``targets_reached`` (this episode), ``distance``, ``fall``,
+        ``timeout`` (60 s or a blow-up), ``done``, ``terms``, ``reward`` ... (num_envs,)."""
+        self.episode_index, self.episode_step, self.targets_reached = e.episode_index, e.episode_step, e.targets_reached
+        self.contact_run, self.ground_z = e.contact_run, e.ground_z
+        self.distance, self.reached, self.fall, self.timeout, self.done = o.distance, o.reached, o.fall, o.timeout, o.done
+        self.need_target, self.terms, self.reward = o.need_target, o.terms, o.reward
         self.stats = z((n, ep.NUM_STATS), dtype=float, device=d)
         """Per-env sums (``episode.STAT_NAMES``) since the last :meth:`pop_stats`."""
         self.obs = z((n, OBS_DIM), dtype=float, device=d)
@@ -253,23 +241,16 @@ class ResidualEnv(VecEnv):
         f = c.fall
         wp.launch(
             ep.termination_kernel, dim=n,
-            inputs=[w.root_tf, w.joint_pos, w.body_contact, w.blown_up, self.cg.target, float(c.command.d_min),
+            inputs=[w.robot, w.body_contact, w.blown_up, self.cg.target, float(c.command.d_min),
                     float(f.min_height), float(math.cos(math.radians(f.max_tilt_deg))), int(f.contact_steps),
                     int(self.max_episode_length)],
-            outputs=[self.contact_run, self.episode_step, self.distance, self.reached, self.fall, self.timeout,
-                     self.done],
+            outputs=[self.episode, self.outcome],
             device=d,
         )
-        wp.launch(
-            reward_kernel, dim=n,
-            inputs=[w.root_tf, w.root_vel, self.cg.command, self.distance, self.fall, self.reached, self.reward_params],
-            outputs=[self.terms, self.reward], device=d,
-        )
-        wp.launch(
-            ep.episode_stats_kernel, dim=n,
-            inputs=[self.done, self.fall, self.timeout, w.blown_up, self.reached, self.episode_step],
-            outputs=[self.terms, self.reward, self.targets_reached, self.need_target, self.stats], device=d,
-        )
+        wp.launch(reward_kernel, dim=n, inputs=[w.robot, self.cg.command, self.reward_params], outputs=[self.outcome],
+                  device=d)
+        wp.launch(ep.episode_stats_kernel, dim=n, inputs=[w.blown_up], outputs=[self.episode, self.outcome, self.stats],
+                  device=d)
         self._start_episodes(self.done, self.need_target)
 
     def _start_episodes(self, mask: wp.array, need_target: wp.array) -> None:
@@ -277,18 +258,13 @@ class ResidualEnv(VecEnv):
         targets where ``need_target``, then run the command generator, the gait and the kernel
         (the pipeline's first three boxes, for the next step) and build the observation."""
         w, c, n, d, cg = self.world, self.env_cfg, self.num_envs, self.wp_device, self.cg
-        wp.launch(ep.clear_episode_kernel, dim=n, inputs=[mask],
-                  outputs=[self.episode_step, self.targets_reached, self.contact_run], device=d)
+        wp.launch(ep.clear_episode_kernel, dim=n, inputs=[mask], outputs=[self.episode], device=d)
         if self.plan is None:
-            wp.launch(
-                ep.respawn_kernel, dim=n,
-                inputs=[mask, int(c.seed) + 1, self._spawn_points, self._pool_a, self._pool_b,
-                        float(self.spawn_plan.frac_a), float(self.spawn_plan.arena_half), float(c.sim.init_height)],
-                outputs=[self.episode_index, w.reset_pos, w.reset_yaw, self.ground_z, cg.arena], device=d,
-            )
+            wp.launch(ep.respawn_kernel, dim=n, inputs=[mask, int(c.seed) + 1, self._spawn, float(c.sim.init_height)],
+                      outputs=[self.episode, w.start, cg.arena], device=d)
         else:
             wp.launch(ep.plan_respawn_kernel, dim=n, inputs=[mask, self._plan_starts, float(c.sim.init_height)],
-                      outputs=[self.episode_index, w.reset_pos, w.reset_yaw, self.ground_z, cg.arena], device=d)
+                      outputs=[self.episode, w.start, cg.arena], device=d)
         w.reset(mask)
         self.pipe.reset(mask)
         if self.plan is None:
@@ -299,7 +275,7 @@ class ResidualEnv(VecEnv):
         self.pipe.evaluate_kernel()
         wp.launch(
             observation_kernel, dim=n,
-            inputs=[w.root_tf, w.root_vel, cg.command, w.joint_pos, w.joint_vel, w.foot_contact, mask, self.r_lpf],
+            inputs=[w.robot, cg.command, w.foot_contact, mask, self.r_lpf],
             outputs=[self.obs], device=d,
         )
 

@@ -23,7 +23,7 @@ import warp as wp
 from kresl_warp.config import PushConfig, SimConfig
 from kresl_warp.envs import episode as ep
 from kresl_warp.envs.config import ResidualEnvConfig
-from kresl_warp.kernels.reward import NUM_TERMS, reward_kernel, reward_params
+from kresl_warp.kernels.reward import reward_kernel, reward_params
 from kresl_warp.sim import LaunchGraph
 
 CONTROLLERS = ("mpc", "kernel", "kernel+agent")
@@ -120,13 +120,12 @@ class MPCRunner:
         self._plan = wp.array(targets, dtype=float, device=d)
         self.target = self.expert.cg.target
         self.target.assign(targets[:, 0])
-        z = lambda dtype: wp.zeros(n, dtype=dtype, device=d)  # noqa: E731
-        self.contact_run, self.episode_step = z(wp.int32), z(wp.int32)
-        self.distance, self.reached, self.fall, self.timeout, self.done = (z(float), z(wp.int32), z(wp.int32),
-                                                                             z(wp.int32), z(wp.int32))
-        self.count = z(wp.int32)
-        self.terms = wp.zeros((n, NUM_TERMS), dtype=float, device=d)
-        self.reward = z(float)
+        self.episode, self.outcome = e, o = ep.episode_state(n, d)
+        """The fall test's and reward's bookkeeping (:mod:`kresl_warp.kernels.state`)."""
+        self.contact_run, self.episode_step = e.contact_run, e.episode_step
+        self.distance, self.reached, self.fall, self.timeout, self.done = o.distance, o.reached, o.fall, o.timeout, o.done
+        self.count = wp.zeros(n, dtype=wp.int32, device=d)
+        self.terms, self.reward = o.terms, o.reward
         self._reward_params = reward_params(cfg.reward)
         self._fall = cfg.fall
         self._d_min = float(cfg.command.d_min)
@@ -149,17 +148,14 @@ class MPCRunner:
         w, n, d, f = self.world, self.world.num_envs, self.world.device, self._fall
         wp.launch(
             ep.termination_kernel, dim=n,
-            inputs=[w.root_tf, w.joint_pos, w.body_contact, w.blown_up, self.target, self._d_min,
+            inputs=[w.robot, w.body_contact, w.blown_up, self.target, self._d_min,
                     float(f.min_height), float(math.cos(math.radians(f.max_tilt_deg))), int(f.contact_steps),
                     2**30],
-            outputs=[self.contact_run, self.episode_step, self.distance, self.reached, self.fall, self.timeout,
-                     self.done],
+            outputs=[self.episode, self.outcome],
             device=d,
         )
-        wp.launch(reward_kernel, dim=n,
-                  inputs=[w.root_tf, w.root_vel, self.expert.cg.command, self.distance, self.fall, self.reached,
-                          self._reward_params],
-                  outputs=[self.terms, self.reward], device=d)
+        wp.launch(reward_kernel, dim=n, inputs=[w.robot, self.expert.cg.command, self._reward_params],
+                  outputs=[self.outcome], device=d)
         wp.launch(_count_kernel, dim=n, inputs=[self.reached], outputs=[self.count], device=d)
         self.expert.cg.plan_targets(self.reached, self.count, self._plan)
 
