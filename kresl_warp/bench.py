@@ -20,30 +20,29 @@ import warp as wp
 
 from kresl_warp.config import STAND_Q, SimConfig
 from kresl_warp.config import gait as gait_params
+from kresl_warp.kernels.gait import GaitState
 from kresl_warp.kernels.ik import joint_angles_flat_kernel, leg_fk
 from kresl_warp.pipeline import CommandGait
 
 
 @wp.kernel
 def stepping_feet_kernel(
-    phase: wp.array2d[float],
-    swing: wp.array2d[wp.int32],
-    r_swing: wp.array[float],
+    gait: GaitState,
     command: wp.array2d[float],
-    t_stance: wp.array[float],
     nominal: wp.array[wp.vec3],
     step_height: float,
     feet: wp.array2d[float],
 ):
-    """dim (num_envs, 4): foot targets (num_envs, 12) in the trunk frame — nominal footholds
-    shifted by half a stride of the commanded velocity, swing feet lifted by a half sine."""
+    """dim (num_envs, 4): foot targets ``feet`` (num_envs, 12) in the trunk frame — ``nominal``
+    footholds (4,) shifted by half a stride of the commanded velocity (``command`` (num_envs, 3)),
+    swing feet (``gait``'s phases) lifted by a half sine of ``step_height`` [m]."""
     i, leg = wp.tid()
     p = nominal[leg]
-    stride_x = 0.5 * command[i, 0] * t_stance[i]
-    stride_y = 0.5 * command[i, 1] * t_stance[i]
-    r = r_swing[i]
-    phi = phase[i, leg]
-    if swing[i, leg] != 0:
+    stride_x = 0.5 * command[i, 0] * gait.t_stance[i]
+    stride_y = 0.5 * command[i, 1] * gait.t_stance[i]
+    r = gait.r_swing[i]
+    phi = gait.phase[i, leg]
+    if gait.swing[i, leg] != 0:
         s = phi / r  # 0 -> 1 over the swing
         p = p + wp.vec3((2.0 * s - 1.0) * stride_x, (2.0 * s - 1.0) * stride_y, step_height * wp.sin(wp.pi * s))
     else:
@@ -81,7 +80,7 @@ class SteppingController:
         cg.new_targets(cg.reached)
         wp.launch(
             stepping_feet_kernel, dim=(n, 4),
-            inputs=[cg.phase, cg.swing, cg.r_swing, cg.command, cg.t_stance, self.nominal, self.step_height],
+            inputs=[cg.gait_state, cg.command, self.nominal, self.step_height],
             outputs=[self.feet], device=d,
         )
         wp.launch(joint_angles_flat_kernel, dim=(n, 4), inputs=[self.feet], outputs=[w.q_target, self.unreachable],

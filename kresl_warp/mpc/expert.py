@@ -121,6 +121,10 @@ class MPCExpert:
         self.prev_swing = wp.zeros((n, 4), dtype=wp.int32, device=d)
         self.liftoff = wp.zeros((n, 4), dtype=wp.vec3, device=d)
         self.feet_ref = wp.zeros((n, 12), dtype=float, device=d)
+        self.legs = sw.LegState()
+        """``forces``, ``prev_swing``, ``liftoff``, ``feet_ref`` as one :class:`~kresl_warp.mpc.swing.LegState`."""
+        self.legs.forces, self.legs.prev_swing = self.forces, self.prev_swing
+        self.legs.liftoff, self.legs.feet_ref = self.liftoff, self.feet_ref
         self.labels = wp.zeros((n, 12), dtype=float, device=d)
         self.pack = wp.zeros((n, sw.PACK), dtype=float, device=d)
         self.com = wp.vec3(*a1_rigid_body().com.tolist())
@@ -141,9 +145,8 @@ class MPCExpert:
         cg.launch()
         wp.launch(
             sw.mpc_pack_kernel, dim=n,
-            inputs=[w.root_tf, w.root_vel, w.joint_pos, self.com, cg.t, cg.theta, cg.t_stance, cg.r_swing,
-                    cg.swing, cg.phase, cg.phase_norm, cg.command, self.step_height, self.ride_height,
-                    cg.reached, w.body_contact],
+            inputs=[w.robot, self.com, cg.gait_state, cg.command, self.step_height, self.ride_height, cg.reached,
+                    w.body_contact],
             outputs=[self.pack], device=d,
         )
 
@@ -151,9 +154,8 @@ class MPCExpert:
         w, n, d, cg = self.world, self.world.num_envs, self.world.device, self.cg
         wp.launch(
             sw.swing_stance_kernel, dim=(n, 4),
-            inputs=[w.root_tf, w.root_vel, w.joint_pos, cg.swing, cg.phase, cg.r_swing, cg.t_stance,
-                    cg.command, self.step_height, self.ride_height, self.forces, sw.RAIBERT_GAIN],
-            outputs=[self.prev_swing, self.liftoff, w.q_target, w.kp_scale, w.kd_scale, w.tau_ff, self.feet_ref],
+            inputs=[w.robot, cg.gait_state, cg.command, self.step_height, self.ride_height, sw.RAIBERT_GAIN],
+            outputs=[self.legs, w.pd_targets],
             device=d,
         )
 

@@ -20,8 +20,9 @@ from __future__ import annotations
 import warp as wp
 
 from kresl_warp.kernels.command import quat_yaw
-from kresl_warp.kernels.gait import gait_leg_phase, gait_step_period
+from kresl_warp.kernels.gait import GaitState, gait_leg_phase, gait_step_period
 from kresl_warp.kernels.ik import ABD_OFFSET, hip_offset, leg_fk, leg_ik, leg_jacobian, leg_side
+from kresl_warp.kernels.state import PDTargets, RobotView
 
 RAIBERT_GAIN = 0.03
 """Raibert feedback gain on the hip velocity error [s]."""
@@ -99,17 +100,9 @@ def swing_curve(s: float, p0: wp.vec3, p1: wp.vec3, height: float) -> wp.vec3:
 
 @wp.kernel
 def mpc_pack_kernel(
-    root_tf: wp.array[wp.transform],
-    root_vel: wp.array[wp.spatial_vector],
-    joint_pos: wp.array2d[float],
+    robot: RobotView,
     com_offset: wp.vec3,
-    t: wp.array[float],
-    theta: wp.array2d[float],
-    t_stance: wp.array[float],
-    r_swing: wp.array[float],
-    swing: wp.array2d[wp.int32],
-    phase: wp.array2d[float],
-    phase_norm: wp.array2d[float],
+    gait: GaitState,
     command: wp.array2d[float],
     step_height: wp.array[float],
     ride_height: wp.array[float],
@@ -117,15 +110,26 @@ def mpc_pack_kernel(
     body_contact: wp.array[wp.int32],
     pack: wp.array2d[float],
 ):
-    """dim num_envs: the QP inputs of every env, see :data:`PACK` for the layout."""
+    """dim num_envs: the QP inputs of every env, see :data:`PACK` for the layout.
+
+    Args:
+        robot: trunk pose, velocity and leg joints (the world's views).
+        com_offset: trunk COM in trunk coordinates [m].
+        gait: clock, gait rows and leg phases (the command generator's).
+        command: (vx, vy, yaw rate), heading frame. Shape: (num_envs, 3)
+        step_height, ride_height: swing lift and trunk height commands [m]. Shape: (num_envs,)
+        reached: target reached this step. Shape: (num_envs,), int32
+        body_contact: trunk or thigh contact. Shape: (num_envs,), int32
+        pack: out, the QP inputs. Shape: (num_envs, PACK)
+    """
     i = wp.tid()
-    X = root_tf[i]
+    X = robot.root_tf[i]
     q = wp.transform_get_rotation(X)
     p = wp.transform_get_translation(X)
     rp = roll_pitch(q)
     qy = yaw_frame(q)
-    v = wp.quat_rotate_inv(qy, wp.spatial_top(root_vel[i]))
-    w = wp.quat_rotate_inv(qy, wp.spatial_bottom(root_vel[i]))
+    v = wp.quat_rotate_inv(qy, wp.spatial_top(robot.root_vel[i]))
+    w = wp.quat_rotate_inv(qy, wp.spatial_bottom(robot.root_vel[i]))
     pack[i, 0] = rp[0]
     pack[i, 1] = rp[1]
     pack[i, 2] = quat_yaw(q)
@@ -135,22 +139,22 @@ def mpc_pack_kernel(
         pack[i, 9 + c] = w[c]
     for leg in range(4):
         j = 3 * leg
-        f = leg_fk(leg, wp.vec3(joint_pos[i, j], joint_pos[i, j + 1], joint_pos[i, j + 2]))
+        f = leg_fk(leg, wp.vec3(robot.joint_pos[i, j], robot.joint_pos[i, j + 1], robot.joint_pos[i, j + 2]))
         rel = f - com_offset
         for c in range(3):
             pack[i, 12 + j + c] = rel[c]
             pack[i, _OFF_FEET + j + c] = f[c]
-        pack[i, 24 + leg] = float(swing[i, leg])
-        pack[i, _OFF_PHASE + leg] = phase[i, leg]
-        pack[i, _OFF_PHASE_NORM + leg] = phase_norm[i, leg]
+        pack[i, 24 + leg] = float(gait.swing[i, leg])
+        pack[i, _OFF_PHASE + leg] = gait.phase[i, leg]
+        pack[i, _OFF_PHASE_NORM + leg] = gait.phase_norm[i, leg]
         for c in range(3):
-            pack[i, _OFF_Q + j + c] = joint_pos[i, j + c]
-    t_step = gait_step_period(t_stance[i], r_swing[i])
+            pack[i, _OFF_Q + j + c] = robot.joint_pos[i, j + c]
+    t_step = gait_step_period(gait.t_stance[i], gait.r_swing[i])
     for h in range(_HORIZON):
         for leg in range(4):
-            phi = gait_leg_phase(theta[i, leg], t[i] + float(h) * _MPC_DT, t_step)
+            phi = gait_leg_phase(gait.theta[i, leg], gait.t[i] + float(h) * _MPC_DT, t_step)
             st = float(0.0)
-            if phi > r_swing[i]:
+            if phi > gait.r_swing[i]:
                 st = 1.0
             pack[i, _OFF_SCHED + 4 * h + leg] = st
     for c in range(3):
@@ -161,93 +165,98 @@ def mpc_pack_kernel(
     pack[i, _OFF_BODY_CONTACT] = float(body_contact[i])
 
 
+@wp.struct
+class LegState:
+    """The expert's per-leg arrays around :data:`swing_stance_kernel` (``MPCExpert.legs``)."""
+
+    forces: wp.array2d[wp.vec3]
+    """Ground reaction forces from the MPC, world frame [N]. Shape: (num_envs, 4)."""
+    prev_swing: wp.array2d[wp.int32]
+    """Swing mask of the previous control step. Shape: (num_envs, 4)."""
+    liftoff: wp.array2d[wp.vec3]
+    """Foot position at lift-off, yaw frame relative to the trunk origin [m]. Shape: (num_envs, 4)."""
+    feet_ref: wp.array2d[float]
+    """Trunk-frame swing reference (the swing label), the current foot position for stance legs [m].
+    Shape: (num_envs, 12)."""
+
+
 @wp.kernel
 def swing_stance_kernel(
-    root_tf: wp.array[wp.transform],
-    root_vel: wp.array[wp.spatial_vector],
-    joint_pos: wp.array2d[float],
-    swing: wp.array2d[wp.int32],
-    phase: wp.array2d[float],
-    r_swing: wp.array[float],
-    t_stance: wp.array[float],
+    robot: RobotView,
+    gait: GaitState,
     command: wp.array2d[float],
     step_height: wp.array[float],
     ride_height: wp.array[float],
-    forces: wp.array2d[wp.vec3],
     raibert_gain: float,
-    prev_swing: wp.array2d[wp.int32],
-    liftoff: wp.array2d[wp.vec3],
-    q_target: wp.array2d[float],
-    kp_scale: wp.array2d[float],
-    kd_scale: wp.array2d[float],
-    tau_ff: wp.array2d[float],
-    feet_ref: wp.array2d[float],
+    legs: LegState,
+    targets: PDTargets,
 ):
     """dim (num_envs, 4): swing legs -> Raibert reference -> IK -> PD targets; stance legs ->
-    ``-J^T R^T f`` torques. ``feet_ref`` (num_envs, 12) is the trunk-frame swing reference (the
-    swing label) and the current foot position for stance legs.
+    ``-J^T R^T f`` torques.
 
     Args:
-        forces: ground reaction forces from the MPC, world frame [N], shape (num_envs, 4).
-        prev_swing: swing mask of the previous control step (updated here), (num_envs, 4).
-        liftoff: foot position at lift-off, yaw frame relative to the trunk origin, (num_envs, 4).
+        robot, gait, command, step_height, ride_height: as :data:`mpc_pack_kernel`.
+        raibert_gain: Raibert's velocity feedback gain ``k``.
+        legs: the MPC's ``forces``; ``prev_swing`` and ``liftoff`` (updated here); out ``feet_ref``.
+        targets: out, the world's PD targets (position PD in swing, torques in stance).
     """
     i, leg = wp.tid()
-    X = root_tf[i]
+    X = robot.root_tf[i]
     q = wp.transform_get_rotation(X)
     qy = yaw_frame(q)
     q_rp = wp.quat_inverse(qy) * q  # trunk axes -> yaw-aligned axes
     j = 3 * leg
-    qj = wp.vec3(joint_pos[i, j], joint_pos[i, j + 1], joint_pos[i, j + 2])
+    qj = wp.vec3(robot.joint_pos[i, j], robot.joint_pos[i, j + 1], robot.joint_pos[i, j + 2])
     foot = leg_fk(leg, qj)  # trunk frame
     foot_yaw = wp.quat_rotate(q_rp, foot)
 
-    if swing[i, leg] != 0:
-        if prev_swing[i, leg] == 0:
-            liftoff[i, leg] = foot_yaw
+    if gait.swing[i, leg] != 0:
+        if legs.prev_swing[i, leg] == 0:
+            legs.liftoff[i, leg] = foot_yaw
         hip = wp.quat_rotate(q_rp, hip_offset(leg) + wp.vec3(0.0, leg_side(leg) * _ABD_C, 0.0))
-        v = wp.quat_rotate_inv(qy, wp.spatial_top(root_vel[i]))
-        w = wp.quat_rotate_inv(qy, wp.spatial_bottom(root_vel[i]))
+        v = wp.quat_rotate_inv(qy, wp.spatial_top(robot.root_vel[i]))
+        w = wp.quat_rotate_inv(qy, wp.spatial_bottom(robot.root_vel[i]))
         v_hip = v + wp.cross(wp.vec3(0.0, 0.0, w[2]), hip)
         v_des = wp.vec3(command[i, 0], command[i, 1], 0.0) + wp.cross(wp.vec3(0.0, 0.0, command[i, 2]), hip)
-        land = hip + v_hip * (0.5 * t_stance[i]) - raibert_gain * (v_des - v_hip)
+        land = hip + v_hip * (0.5 * gait.t_stance[i]) - raibert_gain * (v_des - v_hip)
         # touch down at the height of the feet in stance (the ground under the robot); the ride
         # height command acts through the MPC's height target
         z_land = -(ride_height[i] - _RADIUS)
         n_st = float(0.0)
         z_st = float(0.0)
         for o in range(4):
-            if swing[i, o] == 0:
+            if gait.swing[i, o] == 0:
                 oj = 3 * o
-                fo = leg_fk(o, wp.vec3(joint_pos[i, oj], joint_pos[i, oj + 1], joint_pos[i, oj + 2]))
+                qo = wp.vec3(robot.joint_pos[i, oj], robot.joint_pos[i, oj + 1], robot.joint_pos[i, oj + 2])
+                fo = leg_fk(o, qo)
                 z_st = z_st + wp.quat_rotate(q_rp, fo)[2]
                 n_st = n_st + 1.0
         if n_st > 0.0:
             z_land = z_st / n_st
         land = wp.vec3(land[0], land[1], z_land)
-        s = phase[i, leg] / r_swing[i]
-        ref_yaw = swing_curve(s, liftoff[i, leg], land, step_height[i])
+        s = gait.phase[i, leg] / gait.r_swing[i]
+        ref_yaw = swing_curve(s, legs.liftoff[i, leg], land, step_height[i])
         ref = wp.quat_rotate_inv(q_rp, ref_yaw)
         qt, flag = leg_ik(leg, ref)
-        q_target[i, j] = qt[0]
-        q_target[i, j + 1] = qt[1]
-        q_target[i, j + 2] = qt[2]
+        targets.q_target[i, j] = qt[0]
+        targets.q_target[i, j + 1] = qt[1]
+        targets.q_target[i, j + 2] = qt[2]
         for c in range(3):
-            kp_scale[i, j + c] = 1.0
-            kd_scale[i, j + c] = 1.0
-            tau_ff[i, j + c] = 0.0
-            feet_ref[i, j + c] = ref[c]
+            targets.kp_scale[i, j + c] = 1.0
+            targets.kd_scale[i, j + c] = 1.0
+            targets.tau_ff[i, j + c] = 0.0
+            legs.feet_ref[i, j + c] = ref[c]
     else:
-        f_trunk = wp.quat_rotate_inv(q, forces[i, leg])
+        f_trunk = wp.quat_rotate_inv(q, legs.forces[i, leg])
         J = leg_jacobian(leg, qj)
         tau = -(wp.transpose(J) @ f_trunk)
         for c in range(3):
-            q_target[i, j + c] = qj[c]
-            kp_scale[i, j + c] = 0.0
-            kd_scale[i, j + c] = 0.0
-            tau_ff[i, j + c] = tau[c]
-            feet_ref[i, j + c] = foot[c]
-    prev_swing[i, leg] = swing[i, leg]
+            targets.q_target[i, j + c] = qj[c]
+            targets.kp_scale[i, j + c] = 0.0
+            targets.kd_scale[i, j + c] = 0.0
+            targets.tau_ff[i, j + c] = tau[c]
+            legs.feet_ref[i, j + c] = foot[c]
+    legs.prev_swing[i, leg] = gait.swing[i, leg]
 
 
 @wp.kernel
