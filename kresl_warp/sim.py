@@ -402,7 +402,8 @@ class World:
         """``q_target``, ``kp_scale``, ``kd_scale``, ``tau_ff`` as one :class:`~kresl_warp.kernels.state.PDTargets`."""
         self.robot = make_struct(RobotView, root_tf=self.root_tf, root_vel=self.root_vel, joint_pos=self.joint_pos,
                                  joint_vel=self.joint_vel)
-        """``root_tf``, ``root_vel``, ``joint_pos``, ``joint_vel`` as one :class:`~kresl_warp.kernels.state.RobotView`."""
+        """``root_tf``, ``root_vel``, ``joint_pos``, ``joint_vel`` as one
+        :class:`~kresl_warp.kernels.state.RobotView`."""
         self.start = make_struct(StartPose, pos=self.reset_pos, yaw=self.reset_yaw)
         """``reset_pos``, ``reset_yaw`` as one :class:`~kresl_warp.kernels.state.StartPose`."""
         self.push_state = make_struct(PushState, enabled=self.push_enabled, next_push=self.next_push,

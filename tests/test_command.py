@@ -139,7 +139,8 @@ def sample_targets(pose_np, mask, seed, count, target, device):
     root_tf = wp.array(np.asarray(pose_np, np.float32), dtype=wp.transform, device=device)
     arena = wp.array(np.tile(np.array([0.0, 0.0, UNBOUNDED], np.float32), (n, 1)), dtype=wp.vec3, device=device)
     wp.launch(target_kernel, n, device=device,
-              inputs=[robot_view(root_tf=root_tf), mask, seed, TARGET_DISTANCE[0], TARGET_DISTANCE[1], 0.0, 0.0, arena, count, target])
+              inputs=[robot_view(root_tf=root_tf), mask, seed, TARGET_DISTANCE[0], TARGET_DISTANCE[1], 0.0, 0.0, arena,
+                      count, target])
 
 
 # ----------------------------------------------------------------------------------------------

@@ -162,7 +162,8 @@ class ResidualEnv(VecEnv):
         ``timeout`` (60 s or a blow-up), ``done``, ``terms``, ``reward`` ... (num_envs,)."""
         self.episode_index, self.episode_step, self.targets_reached = e.episode_index, e.episode_step, e.targets_reached
         self.contact_run, self.ground_z = e.contact_run, e.ground_z
-        self.distance, self.reached, self.fall, self.timeout, self.done = o.distance, o.reached, o.fall, o.timeout, o.done
+        self.distance, self.reached, self.fall = o.distance, o.reached, o.fall
+        self.timeout, self.done = o.timeout, o.done
         self.need_target, self.terms, self.reward = o.need_target, o.terms, o.reward
         self.stats = z((n, ep.NUM_STATS), dtype=float, device=d)
         """Per-env sums (``episode.STAT_NAMES``) since the last :meth:`pop_stats`."""

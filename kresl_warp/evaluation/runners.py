@@ -123,7 +123,8 @@ class MPCRunner:
         self.episode, self.outcome = e, o = ep.episode_state(n, d)
         """The fall test's and reward's bookkeeping (:mod:`kresl_warp.kernels.state`)."""
         self.contact_run, self.episode_step = e.contact_run, e.episode_step
-        self.distance, self.reached, self.fall, self.timeout, self.done = o.distance, o.reached, o.fall, o.timeout, o.done
+        self.distance, self.reached, self.fall = o.distance, o.reached, o.fall
+        self.timeout, self.done = o.timeout, o.done
         self.count = wp.zeros(n, dtype=wp.int32, device=d)
         self.terms, self.reward = o.terms, o.reward
         self._reward_params = reward_params(cfg.reward)
