@@ -119,6 +119,19 @@ def all_agree(flag: bool) -> bool:
     return bool(t.item())
 
 
+def all_sum(*values: float) -> tuple[float, ...]:
+    """``values`` summed over every rank (one all-reduce; the values themselves outside a job)."""
+    import torch
+
+    if not (torch.distributed.is_available() and torch.distributed.is_initialized()):
+        return tuple(float(v) for v in values)
+    t = torch.tensor([float(v) for v in values], dtype=torch.float64)
+    if torch.distributed.get_backend() == "nccl":
+        t = t.cuda()
+    torch.distributed.all_reduce(t, op=torch.distributed.ReduceOp.SUM)
+    return tuple(float(v) for v in t.cpu())
+
+
 def shutdown() -> None:
     """Leave the process group, if this process joined one (end of a distributed run)."""
     import torch

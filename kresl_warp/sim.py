@@ -482,12 +482,14 @@ class World:
         self._post()
 
     def _graph_key(self) -> tuple:
-        """What the captured control step depends on besides its arrays: the hooks and pushes."""
-        return tuple(id(h) for h in self.control_hooks), self.push_cfg.enabled
+        """What the captured control step depends on besides its arrays: the hooks, the push switch
+        and the push distribution (launch arguments; a training curriculum changes the force range)."""
+        c = self.push_cfg
+        return tuple(id(h) for h in self.control_hooks), c.enabled, tuple(c.force), tuple(c.interval), c.duration
 
     def step(self) -> None:
         """Advance one control step (``substeps`` physics steps). Replays the captured graph
-        (captured again when the hooks or the push switch changed)."""
+        (captured again when the hooks or the pushes changed)."""
         self._step_graph(self._graph_key())
         self.steps += 1
 

@@ -59,7 +59,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from contextlib import contextmanager, redirect_stdout
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -90,6 +90,7 @@ from kresl_warp.training.config import (  # noqa: F401 (re-exported: kresl_warp.
     preset_config,
     rsl_rl_config,
 )
+from kresl_warp.training.curriculum import PushCurriculum
 from kresl_warp.training.plots import METRIC_FIELDS, _read_metrics, plot_learning_curve  # noqa: F401
 from kresl_warp.training.policy import (  # noqa: F401
     ACTOR_SHAPE_KEYS,
@@ -222,6 +223,8 @@ class Trainer:
         self.best_meta: dict = {}
         self._window: deque = deque(maxlen=max(cfg.best_window, 1))
         """(episodes, successes) of the last ``best_window`` iterations."""
+        self.curriculum: PushCurriculum | None = None
+        """The push curriculum (``cfg.push_curriculum.enabled``), built with the env."""
 
     # -------------------------------------------------------------- run directory
     def _write_config(self) -> None:
@@ -245,6 +248,7 @@ class Trainer:
             "torch_rng": torch.get_rng_state(),
             "cuda_rng": torch.cuda.get_rng_state_all() if self.env.device.startswith("cuda") else None,
             "best": {"success": self.best_success, "meta": self.best_meta, "window": list(self._window)},
+            "push_curriculum": self.curriculum.state_dict() if self.curriculum is not None else None,
         }
         path = self.out / CHECKPOINT
         _atomic_torch_save(state, path)
@@ -265,6 +269,9 @@ class Trainer:
         self.best_success = float(best.get("success", -1.0))
         self.best_meta = dict(best.get("meta") or {})
         self._window.extend(tuple(map(float, w)) for w in best.get("window", []))
+        if self.curriculum is not None and ckpt.get("push_curriculum"):
+            self.curriculum.load_state_dict(ckpt["push_curriculum"])
+            self._apply_push_level()
         torch.set_rng_state(ckpt["torch_rng"].cpu())
         if ckpt.get("cuda_rng") is not None and self.env.device.startswith("cuda"):
             torch.cuda.set_rng_state_all([s.cpu() for s in ckpt["cuda_rng"]])
@@ -294,6 +301,10 @@ class Trainer:
         torch.manual_seed(self.cfg.seed)
         np.random.seed(self.cfg.seed)
         self.env = ResidualEnv(self.cfg.env, self.prior)
+        push = self.cfg.env.push
+        if self.cfg.push_curriculum.enabled and push.enabled:
+            self.curriculum = PushCurriculum(self.cfg.push_curriculum, final=push.force[1], floor=push.force[0])
+            self._apply_push_level()
         with redirect_stdout(io.StringIO()):  # rsl-rl prints the models
             self.runner = make_runner(self.env, copy.deepcopy(rsl_rl_config(self.cfg)), self.env.device)
         self.alg = self.runner.alg
@@ -361,6 +372,7 @@ class Trainer:
                     last = row
                     self._log(writer, row)
                     self._track_best(row)
+                    self._step_curriculum(row)
                     if self.iteration % self.cfg.save_interval == 0:
                         self.save_checkpoint()
                     if self.on_iteration is not None:
@@ -394,6 +406,27 @@ class Trainer:
                           "window_iterations": len(self._window)}
         actor = {k: v.detach().cpu().clone() for k, v in self.alg.get_policy().state_dict().items()}
         _write_policy(self.out / BEST_POLICY, rsl_rl_config(self.cfg), actor, self.best_meta)
+
+    def _apply_push_level(self) -> None:
+        """Give the env's world the curriculum's push range (its control step is captured again
+        for the new range on the next step; the run's config keeps the configured one)."""
+        w = self.env.world
+        w.push_cfg = replace(w.push_cfg, force=(float(w.push_cfg.force[0]), float(self.curriculum.level)))
+
+    def _step_curriculum(self, row: dict) -> None:
+        """Feed the iteration's ended episodes and falls (summed over the ranks) to the curriculum."""
+        if self.curriculum is None:
+            return
+        eps = float(row["episodes"])
+        falls = eps * float(row["fall_rate"]) if eps > 0 else 0.0
+        if self.distributed:
+            from kresl_warp.distributed import all_sum
+
+            eps, falls = all_sum(eps, falls)
+        if self.curriculum.update(eps, falls):
+            self._apply_push_level()
+            lo, hi = self.env.world.push_cfg.force
+            self.log(f"push curriculum: pushes now U[{lo:.0f}, {hi:.0f}] N from iteration {self.iteration + 1}")
 
     def _keep_going(self, stop) -> bool:
         """Another iteration? Over several ranks all must agree (one all-reduce), or the one still
@@ -471,6 +504,7 @@ class Trainer:
             "reward_per_step": s["reward"] / steps,
             "env_steps_per_s": env_fps,
             "total_steps_per_s": total_fps,
+            "push_force_max": float(self.env.world.push_cfg.force[1]) if self.cfg.env.push.enabled else 0.0,
         }
         for name in TERM_NAMES:
             row[name] = s[name] / steps
@@ -484,6 +518,7 @@ class Trainer:
             "Policy/action_std": row["action_std"], "Reward/per_step": row["reward_per_step"],
             "Perf/env_steps_per_s": row["env_steps_per_s"], "Perf/total_steps_per_s": row["total_steps_per_s"],
             "Perf/env_steps": row["env_steps"], "Episode/count": row["episodes"], "Episode/blowups": row["blowups"],
+            "Curriculum/push_force_max": row["push_force_max"],
         }
         from kresl_warp.kernels.reward import TERM_NAMES
 

@@ -92,6 +92,28 @@ class PPOConfig:
 
 
 @dataclass
+class PushCurriculumConfig:
+    """A curriculum on the training pushes' largest magnitude (not in the paper, which trains on a
+    fixed U[100, 350] N; ``enabled=False`` keeps that). The pushes are drawn from
+    U[``env.push.force[0]``, level] N; the level starts at ``start`` and moves by ``step`` towards
+    ``env.push.force[1]`` whenever ``min_episodes`` episodes have ended since the last move: up
+    while their fall rate is below ``raise_below``, down (not below ``start``) above ``lower_above``.
+    Over several ranks their episode counts are summed, so every rank holds the same level."""
+
+    enabled: bool = False
+    start: float = field(default=350.0, metadata={"gt": 0})
+    """First top magnitude [N] (the SPEC's training maximum)."""
+    step: float = field(default=50.0, metadata={"gt": 0})
+    """Change of the top magnitude per move [N] (the sweep's spacing)."""
+    min_episodes: int = field(default=100, metadata={"gt": 0})
+    """Ended episodes a decision needs."""
+    raise_below: float = field(default=0.3, metadata={"ge": 0, "le": 1})
+    """Fall rate under which the top magnitude rises."""
+    lower_above: float = field(default=0.6, metadata={"ge": 0, "le": 1})
+    """Fall rate over which it drops."""
+
+
+@dataclass
 class TrainConfig:
     """One training run."""
 
@@ -125,6 +147,8 @@ class TrainConfig:
     """With ``init_policy``: the first this many iterations update the fresh critic only (the actor,
     its action std and observation normaliser are put back after each update), so that the
     trained actor is not moved by the advantages of an untrained value function. 0: none."""
+    push_curriculum: PushCurriculumConfig = field(default_factory=PushCurriculumConfig)
+    """Raise the pushes' top magnitude as the agent stands them (off: the fixed ``env.push.force``)."""
     ranks: int = 1
     """Processes training together (``--gpus N`` or ``--procs N``, see :mod:`kresl_warp.distributed`),
     each with ``env.sim.num_envs`` envs; ``total_steps`` counts the env steps of all of them."""
