@@ -225,6 +225,8 @@ class Trainer:
         """(episodes, successes) of the last ``best_window`` iterations."""
         self.curriculum: PushCurriculum | None = None
         """The push curriculum (``cfg.push_curriculum.enabled``), built with the env."""
+        self._pushes_seen = 0.0
+        """Pushes the env's world had drawn at the last curriculum step."""
 
     # -------------------------------------------------------------- run directory
     def _write_config(self) -> None:
@@ -414,16 +416,18 @@ class Trainer:
         w.push_cfg = replace(w.push_cfg, force=(float(w.push_cfg.force[0]), float(self.curriculum.level)))
 
     def _step_curriculum(self, row: dict) -> None:
-        """Feed the iteration's ended episodes and falls (summed over the ranks) to the curriculum."""
+        """Feed the iteration's pushes and falls (summed over the ranks) to the curriculum."""
         if self.curriculum is None:
             return
+        count = float(self.env.world.push_counter.numpy().sum(dtype=np.int64))  # pushes drawn so far
+        pushes, self._pushes_seen = count - self._pushes_seen, count
         eps = float(row["episodes"])
         falls = eps * float(row["fall_rate"]) if eps > 0 else 0.0
         if self.distributed:
             from kresl_warp.distributed import all_sum
 
-            eps, falls = all_sum(eps, falls)
-        if self.curriculum.update(eps, falls):
+            pushes, falls = all_sum(pushes, falls)
+        if self.curriculum.update(pushes, falls):
             self._apply_push_level()
             lo, hi = self.env.world.push_cfg.force
             self.log(f"push curriculum: pushes now U[{lo:.0f}, {hi:.0f}] N from iteration {self.iteration + 1}")

@@ -1,5 +1,5 @@
 """The push curriculum of ``kresl train`` (kresl_warp/training/curriculum.py): the top push magnitude
-moves by the fall rate of the episodes that ended, within [start, env.push.force[1]]; in a real
+moves by the falls per push, within [start, env.push.force[1]]; in a real
 training run the world's pushes follow the level, the run's config keeps the configured range, and
 ``--resume`` continues at the level reached."""
 
@@ -20,13 +20,13 @@ from kresl_warp.training.curriculum import PushCurriculum
 
 
 def test_the_level_follows_the_fall_rate_within_its_bounds():
-    cfg = PushCurriculumConfig(enabled=True, start=350.0, step=50.0, min_episodes=10, raise_below=0.3,
+    cfg = PushCurriculumConfig(enabled=True, start=350.0, step=50.0, min_pushes=10, raise_below=0.3,
                                lower_above=0.6)
     c = PushCurriculum(cfg, final=500.0, floor=100.0)
     assert c.level == 350.0
-    assert not c.update(5, 0) and c.level == 350.0  # 5 episodes: too few to decide
-    assert c.update(5, 1) and c.level == 400.0  # 10 episodes, 10 % falls: up
-    assert c.update(10, 7) and c.level == 350.0  # 70 % falls: down
+    assert not c.update(5, 0) and c.level == 350.0  # 5 pushes: too few to decide
+    assert c.update(5, 1) and c.level == 400.0  # 10 pushes, one fall: up
+    assert c.update(10, 7) and c.level == 350.0  # 7 falls in 10 pushes: down
     assert not c.update(12, 9) and c.level == 350.0  # never below start
     assert not c.update(10, 4) and c.level == 350.0  # 40 %: between the thresholds, stays
     for want in (400.0, 450.0, 500.0, 500.0):  # up to env.push.force[1] and no further
@@ -54,10 +54,10 @@ def _curriculum_run(kernel_file, iterations: int):
     cfg.best_window = 0
     cfg.random_episode_start = False
     env = cfg.env
-    env.episode_s = 0.05  # 10 control steps: every env ends an episode (a time-out) each 10 steps
+    env.episode_s = 0.05  # 10 control steps: episodes end in time-outs, before a push can fell anyone
     env.push.force = (100.0, 900.0)
-    env.push.interval = (0.01, 0.02)  # a push drawn every 2-4 control steps
-    cfg.push_curriculum = PushCurriculumConfig(enabled=True, start=150.0, step=300.0, min_episodes=8,
+    env.push.interval = (0.01, 0.02)  # a push drawn every 2-4 control steps: 32-64 an iteration
+    cfg.push_curriculum = PushCurriculumConfig(enabled=True, start=150.0, step=300.0, min_pushes=30,
                                                raise_below=0.5, lower_above=0.9)
     return cfg
 
@@ -73,7 +73,7 @@ def test_training_pushes_follow_the_level_and_resume_keeps_it(tmp_path, kernel_f
         seen.append((row["push_force_max"], float(mags.max()), trainer.curriculum.level))
 
     Trainer(cfg, out, NominalPrior(), on_iteration=record, log=lambda s: None).run()
-    # iteration 1 ran at 150 N; its time-outs (no falls) raised the level to 450 for iteration 2
+    # iteration 1 ran at 150 N; its pushes felled no one, which raised the level to 450 for iteration 2
     assert [s[0] for s in seen] == [150.0, 450.0]
     assert seen[0][1] <= 150.0 + 1e-3
     assert 150.0 < seen[1][1] <= 450.0 + 1e-3  # magnitudes above the old top: the new range acts

@@ -94,23 +94,23 @@ class PPOConfig:
 @dataclass
 class PushCurriculumConfig:
     """A curriculum on the training pushes' largest magnitude (not in the paper, which trains on a
-    fixed U[100, 350] N; ``enabled=False`` keeps that). The pushes are drawn from
-    U[``env.push.force[0]``, level] N; the level starts at ``start`` and moves by ``step`` towards
-    ``env.push.force[1]`` whenever ``min_episodes`` episodes have ended since the last move: up
-    while their fall rate is below ``raise_below``, down (not below ``start``) above ``lower_above``.
-    Over several ranks their episode counts are summed, so every rank holds the same level."""
+    fixed U[100, 350] N; ``enabled=False`` keeps the fixed ``env.push.force``). The pushes are drawn
+    from U[``env.push.force[0]``, level] N; the level starts at ``start`` and moves by ``step``
+    towards ``env.push.force[1]`` whenever ``min_pushes`` pushes have come since the last move: up
+    while the falls per push are below ``raise_below``, down (not below ``start``) above
+    ``lower_above``. Over several ranks the counts are summed, so every rank holds the same level."""
 
     enabled: bool = False
     start: float = field(default=350.0, metadata={"gt": 0})
     """First top magnitude [N] (the SPEC's training maximum)."""
     step: float = field(default=50.0, metadata={"gt": 0})
     """Change of the top magnitude per move [N] (the sweep's spacing)."""
-    min_episodes: int = field(default=100, metadata={"gt": 0})
-    """Ended episodes a decision needs."""
-    raise_below: float = field(default=0.3, metadata={"ge": 0, "le": 1})
-    """Fall rate under which the top magnitude rises."""
-    lower_above: float = field(default=0.6, metadata={"ge": 0, "le": 1})
-    """Fall rate over which it drops."""
+    min_pushes: int = field(default=200, metadata={"gt": 0})
+    """Pushes a decision needs (over all envs and ranks)."""
+    raise_below: float = field(default=0.15, metadata={"ge": 0, "le": 1})
+    """Falls per push under which the top magnitude rises."""
+    lower_above: float = field(default=0.3, metadata={"ge": 0, "le": 1})
+    """Falls per push over which it drops."""
 
 
 @dataclass

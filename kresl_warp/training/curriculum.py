@@ -4,7 +4,11 @@ agent learns to stand them.
 
 A fixed U[100, 900] N from the first iteration ends most episodes in falls (a CPU fine-tune of the
 shipped agent: 95 % of its episodes, docs/deviations.md), so the agent sees few episodes that teach
-it anything; the curriculum keeps the fall rate near ``raise_below`` while the range widens.
+it anything; the curriculum keeps the falls per push between ``raise_below`` and ``lower_above``
+while the range widens. The signal is falls per push, not per ended episode: a fall ends its
+episode early and an episode without one runs its full 60 s, so among the episodes that end in an
+iteration the falls are over-represented (a CPU fine-tune: 70-90 % of the ended episodes were
+falls while one push in ten felled the robot).
 """
 
 from __future__ import annotations
@@ -31,19 +35,19 @@ class PushCurriculum:
         """The lowest top magnitude: ``start`` (clamped into [floor, final])."""
         self.level = self.bottom
         """The current top magnitude [N]."""
-        self.episodes = 0.0
+        self.pushes = 0.0
         self.falls = 0.0
 
-    def update(self, episodes: float, falls: float) -> bool:
-        """Count one iteration's ended ``episodes`` and their ``falls``; once ``min_episodes`` have
-        ended, move the level by one step if their fall rate asks for it and start counting again.
+    def update(self, pushes: float, falls: float) -> bool:
+        """Count one iteration's ``pushes`` and ``falls``; once ``min_pushes`` pushes have come,
+        move the level by one step if the falls per push ask for it and start counting again.
         Returns whether the level changed."""
-        self.episodes += float(episodes)
+        self.pushes += float(pushes)
         self.falls += float(falls)
-        if self.episodes < self.cfg.min_episodes:
+        if self.pushes < self.cfg.min_pushes:
             return False
-        rate = self.falls / self.episodes
-        self.episodes = self.falls = 0.0
+        rate = self.falls / self.pushes
+        self.pushes = self.falls = 0.0
         old = self.level
         if rate < self.cfg.raise_below:
             self.level = min(self.level + self.cfg.step, self.final)
@@ -52,9 +56,9 @@ class PushCurriculum:
         return self.level != old
 
     def state_dict(self) -> dict:
-        return {"level": self.level, "episodes": self.episodes, "falls": self.falls}
+        return {"level": self.level, "pushes": self.pushes, "falls": self.falls}
 
     def load_state_dict(self, state: dict) -> None:
         self.level = min(max(float(state.get("level", self.level)), self.bottom), self.final)
-        self.episodes = float(state.get("episodes", 0.0))
+        self.pushes = float(state.get("pushes", 0.0))
         self.falls = float(state.get("falls", 0.0))
