@@ -59,6 +59,9 @@ def _resolve(tr, config, sets, *, kernel, steps, envs, device, seed, preset, ter
         fields = [k for k in cfg.env.terrain_overrides if k in {f.name for f in dataclasses.fields(cfg)}]
         hint = f" (a --set key without a dot is a terrain parameter; write train.{fields[0]}=...)" if fields else ""
         raise BadInput(f"{exc}{hint}") from None
+    from kresl_warp.training.curriculum import check_thresholds
+
+    check_thresholds(cfg.push_curriculum)
     return cfg
 
 

@@ -124,6 +124,7 @@ def test_torchscript_kernel_is_refused(tmp_path):
     (["--push-stride", "0"], "--push-stride must be >= 1"),
     (["--gpus", "0"], "--gpus must be >= 1"),
     (["--gpus", "64"], "needs 64 CUDA devices"),
+    (["--set", "train.push_curriculum.raise_below=0.6"], "must be below lower_above (0.3)"),
 ])
 def test_bad_options(args, needle, tmp_path, kernel_file):
     out = tmp_path / "run"

@@ -16,6 +16,13 @@ from __future__ import annotations
 from kresl_warp.errors import BadInput
 
 
+def check_thresholds(cfg) -> None:
+    """Refuse a ``PushCurriculumConfig`` whose raise threshold is not below its lower threshold."""
+    if cfg.raise_below >= cfg.lower_above:
+        raise BadInput(f"train.push_curriculum.raise_below ({cfg.raise_below}) must be below "
+                       f"lower_above ({cfg.lower_above})")
+
+
 class PushCurriculum:
     """The top push magnitude and the episode counts since it last moved.
 
@@ -26,9 +33,7 @@ class PushCurriculum:
     """
 
     def __init__(self, cfg, final: float, floor: float = 0.0):
-        if cfg.raise_below >= cfg.lower_above:
-            raise BadInput(f"train.push_curriculum.raise_below ({cfg.raise_below}) must be below "
-                           f"lower_above ({cfg.lower_above})")
+        check_thresholds(cfg)
         self.cfg = cfg
         self.final = float(final)
         self.bottom = max(float(floor), min(float(cfg.start), self.final))
