@@ -99,6 +99,8 @@ def eval_cmd(
     out: Path = typer.Option(Path("runs/eval"), "--out", help="Output folder"),
     sets: list[str] = ov.set_option(terrain=True),
     video: Path = typer.Option(None, "--video", help="Render one episode per controller to this .mp4"),
+    video_episode: int = typer.Option(0, "--video-episode", help="The episode --video renders (0-based, below "
+                                      "--episodes; the same episode of every controller)"),
     push_stride: int = typer.Option(1, "--push-stride", help="Sweep pushes act in every Nth physics substep: "
                                     "1 = continuously for 0.3 s (SPEC), 5 = once per control step (PyBullet)"),
     jobs: int = typer.Option(None, "--jobs", help="Run every world (see --together) as its own process, this "
@@ -164,6 +166,12 @@ def eval_cmd(
             raise BadInput(f"--video must name an .mp4 file, got {video}")
         if video is not None and not names:
             raise BadInput("--video renders a terrain episode; give --terrain too")
+        if video is None and video_episode != 0:
+            raise BadInput("--video-episode picks the episode --video renders; give --video too")
+        if video is not None and not 0 <= video_episode < episodes:
+            raise BadInput(f"--video-episode must be in [0, {episodes}) (--episodes {episodes}), got {video_episode}")
+        if video is not None and episode_range is not None:
+            raise BadInput("--video renders from the whole plan; drop --episode-range")
         if not show_config:  # --show-config writes nothing
             check_eval_out(out, force)
             if video is not None:
@@ -214,7 +222,7 @@ def eval_cmd(
     try:
         _run_eval(cfg, out, terrains, ctrls, pushes, together, jobs, dev, video, push_stride, episodes, attempts,
                   time_per_target, kernel, agent, policy, prior, seed, nworkers, episode_range, shard, progress_file,
-                  overrides)
+                  overrides, video_episode=video_episode)
     except KeyboardInterrupt:
         parts = [d for d in (out / ".parts").glob("*") if (d / "eval.json").is_file()] if (out / ".parts").is_dir() else []
         interrupted(f"{len(parts)} finished world(s) kept in {out / '.parts'}; the same command run again keeps "
@@ -236,7 +244,7 @@ def check_eval_out(out: Path, force: bool) -> None:
 
 def _run_eval(cfg, out, terrains, ctrls, pushes, together, jobs, dev, video, push_stride, episodes, attempts,
               time_per_target, kernel, agent, policy, prior, seed, nworkers, episode_range, shard, progress_file,
-              overrides) -> None:
+              overrides, video_episode: int = 0) -> None:
     from kresl_warp.evaluation import protocol as pr
 
     from rich.console import Console
@@ -268,7 +276,7 @@ def _run_eval(cfg, out, terrains, ctrls, pushes, together, jobs, dev, video, pus
                 check_video_support()
             except Exception as exc:  # no mp4 writer or no offscreen GL
                 fail(f"--video cannot render here: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}")
-            recorders = {c: (lambda world: VideoRecorder(world, env=0)) for c in ctrls}
+            recorders = {c: (lambda world: VideoRecorder(world, env=video_episode)) for c in ctrls}
         with progress_bars(console) as bar:
             tasks: dict[str, int] = {}
             state: dict[str, list[int]] = {}
@@ -320,7 +328,8 @@ def _run_eval(cfg, out, terrains, ctrls, pushes, together, jobs, dev, video, pus
             iter(results[0]["controllers"].values())):
         from kresl_warp.evaluation.video import write_video
 
-        segs = [(n, c["recorder"]) for n, c in results[0]["controllers"].items() if c.get("recorder") is not None]
+        segs = [(f"{n}, episode {video_episode}", c["recorder"]) for n, c in results[0]["controllers"].items()
+                if c.get("recorder") is not None]
         write_video(video, segs)
         console.print(f"video: {video}")
     console.print(f"wrote {out}/eval.json, eval.md and PNGs ({wall:.0f} s)")
