@@ -54,6 +54,19 @@ def test_plan_tabletop_crosses_the_plate_and_repeats_are_perturbed():
     assert np.all(plan.start_index == np.arange(16) % 4)
 
 
+@pytest.mark.parametrize("episodes", [1, 5, 8, 15])
+def test_shorter_plans_are_the_first_episodes_of_the_protocol(episodes):
+    """``--episodes N`` (N <= 16) runs the first N episodes of the 16-episode protocol, so an
+    episode seen failing there can be run (or rendered with --video-episode) on its own."""
+    t = make_terrain("seesaw")
+    full, short = protocol_plan(t, 16, seed=2), protocol_plan(t, episodes, seed=2)
+    np.testing.assert_array_equal(short.starts, full.starts[:episodes])
+    np.testing.assert_array_equal(short.targets, full.targets[:episodes])
+    np.testing.assert_array_equal(short.start_index, full.start_index[:episodes])
+    longer = protocol_plan(t, 20, seed=2)
+    assert np.all(np.abs(longer.starts[4:, :2] - longer.starts[longer.start_index[4:], :2]) <= 0.05 + 1e-12)
+
+
 def _ideal_base_times(plan, dt=0.005):
     """Seconds an ideal base (moves exactly as commanded) needs for each target of ``plan``,
     driven by test_command's NumPy twin of the command generator (line state included: each

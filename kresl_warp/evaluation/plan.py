@@ -7,6 +7,8 @@ ground's centre); :func:`crossing_targets` sends the robot back and forth across
 targets alternate between the start's mirror image through the course centre and the start
 itself, so every target is one crossing. Episodes beyond the 4 starts repeat them with a small
 seeded perturbation of position (±5 cm) and heading (±10°), so repeats are not identical runs.
+The perturbations are drawn for at least :data:`PLAN_EPISODES` episodes, so a plan of fewer
+episodes is the first episodes of the protocol's 16 (``--episodes 8`` runs episodes 0-7 of it).
 """
 
 from __future__ import annotations
@@ -17,6 +19,8 @@ import numpy as np
 
 NUM_STARTS = 4
 NUM_TARGETS = 5
+PLAN_EPISODES = 16
+"""Episodes the start perturbations are drawn for at least (the protocol's default count)."""
 TIME_PER_TARGET = 40.0
 """Seconds allowed per target (the paper names a limit but not its value). The SPEC's command
 generator ramps every component by at most 0.1 per second, so an ideal base that follows its
@@ -98,17 +102,20 @@ def protocol_plan(terrain, episodes: int, seed: int = 0, num_targets: int = NUM_
     pts = np.asarray(terrain.spawn_points(), dtype=np.float64).reshape(-1, 3)[:NUM_STARTS]
     xmin, xmax, ymin, ymax = terrain.bounds()
     centre = np.array([0.5 * (xmin + xmax), 0.5 * (ymin + ymax)])
-    idx = np.arange(episodes) % len(pts)
+    n = max(episodes, PLAN_EPISODES)  # drawn for n, kept for the first ``episodes``: plans are prefixes
+    idx = np.arange(n) % len(pts)
     xy = pts[idx, :2].copy()
     rng = np.random.default_rng(seed)
-    repeat = np.arange(episodes) >= len(pts)
+    repeat = np.arange(n) >= len(pts)
     xy[repeat] += rng.uniform(-0.05, 0.05, size=(int(repeat.sum()), 2))
+    turn = np.zeros(n)
+    turn[repeat] = np.radians(rng.uniform(-10.0, 10.0, size=int(repeat.sum())))
+    xy, idx, turn = xy[:episodes], idx[:episodes], turn[:episodes]
     ground = np.asarray(terrain.height_at(xy), dtype=np.float64).reshape(-1)
     targets = crossing_targets(xy, centre, num_targets)
     if _is_flat_centred(pts, centre):
         targets = _flat_targets(xy, num_targets)
-    yaw = _heading(xy, targets[:, 0])
-    yaw[repeat] += np.radians(rng.uniform(-10.0, 10.0, size=int(repeat.sum())))
+    yaw = _heading(xy, targets[:, 0]) + turn
     starts = np.column_stack([xy, ground, yaw])
     return EvalPlan(starts=starts, targets=targets, start_index=idx)
 
