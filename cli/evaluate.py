@@ -86,7 +86,8 @@ def eval_cmd(
     controller: str = typer.Option("all", "--controller", help="mpc|kernel|kernel+agent|all, or a "
                                    "comma-separated list"),
     episodes: int = typer.Option(16, "--episodes", help="Episodes per terrain and controller (4 start "
-                                 "locations, repeated with small perturbations)"),
+                                 "locations, repeated with small perturbations; up to 16, the first N of the "
+                                 "16-episode protocol)"),
     pushes: bool = typer.Option(False, "--pushes", help="Run the push-recovery sweep (flat ground, 250..900 N)"),
     attempts: int = typer.Option(10, "--attempts", help="Push-sweep attempts per force and controller"),
     time_per_target: float = typer.Option(TIME_PER_TARGET, "--time-per-target", help="Seconds allowed per target"),
