@@ -31,7 +31,7 @@ from kresl_warp.evaluation.jobs import (
     run_parallel,
     shard_units,
 )
-from kresl_warp.evaluation.plan import TIME_PER_TARGET
+from kresl_warp.evaluation.plan import PLAN_EPISODES, TIME_PER_TARGET
 
 
 EVAL_JSON_KEYS = ("meta", "terrains", "push_sweep")
@@ -85,9 +85,9 @@ def eval_cmd(
                                 "comma-separated list (default all, or none with --pushes)"),
     controller: str = typer.Option("all", "--controller", help="mpc|kernel|kernel+agent|all, or a "
                                    "comma-separated list"),
-    episodes: int = typer.Option(16, "--episodes", help="Episodes per terrain and controller (4 start "
-                                 "locations, repeated with small perturbations; up to 16, the first N of the "
-                                 "16-episode protocol)"),
+    episodes: int = typer.Option(PLAN_EPISODES, "--episodes", help="Episodes per terrain and controller (4 start "
+                                 "locations, repeated with small perturbations; fewer than 16 are the first "
+                                 "episodes of the 16)"),
     pushes: bool = typer.Option(False, "--pushes", help="Run the push-recovery sweep (flat ground, 250..900 N)"),
     attempts: int = typer.Option(10, "--attempts", help="Push-sweep attempts per force and controller"),
     time_per_target: float = typer.Option(TIME_PER_TARGET, "--time-per-target", help="Seconds allowed per target"),

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 from kresl_warp.config import SEED, PushConfig
 from kresl_warp.envs.config import ResidualEnvConfig
-from kresl_warp.evaluation.plan import TIME_PER_TARGET
+from kresl_warp.evaluation.plan import PLAN_EPISODES, TIME_PER_TARGET
 
 EVAL_KIND = "kresl-eval"
 """``kind`` of an eval ``config.json``."""
@@ -59,8 +59,8 @@ class EvalConfig:
     """Comma-separated terrains, or ``all``; None: all, or none with ``pushes``."""
     controller: str = "all"
     """Comma-separated controllers (mpc, kernel, kernel+agent), or ``all``."""
-    episodes: int = field(default=16, metadata={"gt": 0})
-    """Episodes per terrain and controller."""
+    episodes: int = field(default=PLAN_EPISODES, metadata={"gt": 0})
+    """Episodes per terrain and controller (fewer are the protocol's first ones)."""
     pushes: bool = False
     """Run the push-recovery sweep."""
     attempts: int = field(default=10, metadata={"gt": 0})

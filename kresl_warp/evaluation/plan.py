@@ -20,7 +20,8 @@ import numpy as np
 NUM_STARTS = 4
 NUM_TARGETS = 5
 PLAN_EPISODES = 16
-"""Episodes the start perturbations are drawn for at least (the protocol's default count)."""
+"""The protocol's episodes per terrain (``kresl eval --episodes``' default); the start perturbations
+are drawn for at least this many."""
 TIME_PER_TARGET = 40.0
 """Seconds allowed per target (the paper names a limit but not its value). The SPEC's command
 generator ramps every component by at most 0.1 per second, so an ideal base that follows its
