@@ -24,7 +24,7 @@ def check_thresholds(cfg) -> None:
 
 
 class PushCurriculum:
-    """The top push magnitude and the episode counts since it last moved.
+    """The top push magnitude, and the pushes and falls counted since the last decision.
 
     Args:
         cfg: the curriculum's settings (``PushCurriculumConfig``).
