@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
 # Re-split staged GPU wheels (.gpu/part1..N, from the wheel-staging script) into parts that fit one
-# device call beside the working tree: a call carries at most 64 MiB in all, and the tracked tree is
-# ~12 MiB, so 55 MiB parts do not fit. Keeps install.sh and the checksum in the last part.
-#   bash benchmarks/gpu_resplit.sh [PART_MIB]      # default 47
+# device call beside the working tree: a call carries at most 64 MiB in all, tracked tree included,
+# so 55 MiB parts do not fit. Keeps install.sh and the checksum in the last part.
+#   bash benchmarks/gpu_resplit.sh [PART_MIB]      # default: 62 MiB less the tracked tree
 set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
-size=${1:-47}
+tree_mib=$(( ($(git ls-files -z | xargs -0 du -cb | tail -1 | cut -f1) + 1048575) / 1048576 ))
+size=${1:-$(( 62 - tree_mib ))}
 ls .gpu/part*/wheels.tar.part* >/dev/null 2>&1 || { echo "error: no staged wheels under .gpu/" >&2; exit 2; }
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT

@@ -38,10 +38,10 @@ for stage in "$@"; do
   case $stage in
     tests)
       log tests
-      KRESL_TEST_DEVICES=cuda:0 timeout 420 python3 -m pytest -q -x -p no:cacheprovider tests/test_sim.py \
+      KRESL_TEST_DEVICES=cuda:0 timeout 420 python3 -m pytest -q -rfE -p no:cacheprovider tests/test_sim.py \
         tests/test_pd.py tests/test_kinematics.py tests/test_gait.py tests/test_command.py tests/test_lpf.py \
-        tests/test_kernel_controller.py tests/test_kernel_in_graph.py \
-        2>&1 | tail -6 | tee "$OUT/cuda_tests.txt" ;;
+        tests/test_kernel_controller.py tests/test_kernel_in_graph.py > "$OUT/cuda_tests.txt" 2>&1
+      grep -E "^(FAILED|ERROR)|passed|failed" "$OUT/cuda_tests.txt" | tail -20 ;;
     terraintests)
       log terraintests
       ( KRESL_TEST_DEVICES=cuda:0 timeout 420 python3 -m pytest -q -p no:cacheprovider tests/test_terrain_sim.py \

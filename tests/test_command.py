@@ -135,12 +135,18 @@ def yaw_quat(yaw):
 def sample_targets(pose_np, mask, seed, count, target, device):
     """The one target sampler (kernels/targets.py) with no arena and no U-turns, as the
     controllers' own chase uses it. ``pose_np``: (n, 7) position + xyzw quaternion."""
-    n = len(pose_np)
     root_tf = wp.array(np.asarray(pose_np, np.float32), dtype=wp.transform, device=device)
-    arena = wp.array(np.tile(np.array([0.0, 0.0, UNBOUNDED], np.float32), (n, 1)), dtype=wp.vec3, device=device)
-    wp.launch(target_kernel, n, device=device,
-              inputs=[robot_view(root_tf=root_tf), mask, seed, TARGET_DISTANCE[0], TARGET_DISTANCE[1], 0.0, 0.0, arena,
-                      count, target])
+    launch_targets(robot_view(root_tf=root_tf), unbounded_arena(len(pose_np), device), mask, seed, count, target)
+
+
+def unbounded_arena(n, device):
+    return wp.array(np.tile(np.array([0.0, 0.0, UNBOUNDED], np.float32), (n, 1)), dtype=wp.vec3, device=device)
+
+
+def launch_targets(view, arena, mask, seed, count, target):
+    """Launch only (no host copies, no allocation), so it can run inside a CUDA graph capture."""
+    wp.launch(target_kernel, target.shape[0], device=target.device,
+              inputs=[view, mask, seed, TARGET_DISTANCE[0], TARGET_DISTANCE[1], 0.0, 0.0, arena, count, target])
 
 
 # ----------------------------------------------------------------------------------------------
@@ -169,13 +175,18 @@ class Batch:
         self.distance = wp.zeros(n, dtype=float, device=device)
         self.reached = wp.zeros(n, dtype=wp.int32, device=device)
         self.count = wp.zeros(n, dtype=wp.int32, device=device)
+        # the sampler reads the pose as a RobotView of transforms, kept beside pos/quat
+        self.root_tf = wp.zeros(n, dtype=wp.transform, device=device)
+        self.view, self.arena = robot_view(root_tf=self.root_tf), unbounded_arena(n, device)
         self.push_pose()
 
     def push_pose(self):
         p = np.zeros((self.n, 3), np.float32)
         p[:, :2] = self.xy
+        q = yaw_quat(self.yaw).astype(np.float32)
         self.pos.assign(p)
-        self.quat.assign(yaw_quat(self.yaw).astype(np.float32))
+        self.quat.assign(q)
+        self.root_tf.assign(np.concatenate([p, q], axis=1))
 
     def command_step(self):
         wp.launch(command_step, self.n, device=self.device,
@@ -183,8 +194,8 @@ class Batch:
                           self.phase, self.line, self.distance, self.reached])
 
     def sample(self, mask):
-        pose = np.concatenate([self.pos.numpy(), self.quat.numpy()], axis=1)
-        sample_targets(pose, mask, self.seed, self.count, self.target, self.device)
+        """New targets where ``mask``, from the pose last pushed (device-side only: capturable)."""
+        launch_targets(self.view, self.arena, mask, self.seed, self.count, self.target)
 
     def integrate(self, cmd):
         """Ideal base: body-frame (vx, vy) and yaw rate applied exactly for one control step."""
@@ -708,6 +719,6 @@ def test_graph_capture(device):
 
 def _copy_state(dst, src):
     """Copy src's initial device state into dst's (captured) arrays, in place."""
-    for name in ("pos", "quat", "target", "command", "phase", "line", "distance", "reached", "count"):
+    for name in ("pos", "quat", "root_tf", "target", "command", "phase", "line", "distance", "reached", "count"):
         wp.copy(getattr(dst, name), getattr(src, name))
     return dst
