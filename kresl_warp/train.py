@@ -499,6 +499,7 @@ class Trainer:
             "loss_value": losses.get("value", float("nan")),
             "loss_surrogate": losses.get("surrogate", float("nan")),
             "loss_entropy": losses.get("entropy", float("nan")),
+            "loss_symmetry": losses.get("symmetry", float("nan")),
             "episodes": int(eps),
             "success_rate": per_episode("successes"),
             "targets_per_episode": per_episode("episode_targets"),
@@ -528,6 +529,8 @@ class Trainer:
 
         for name in TERM_NAMES:
             scalars[f"Reward/{name}"] = row[name]
+        if math.isfinite(row["loss_symmetry"]):  # PPOConfig.symmetry on
+            scalars["Loss/symmetry"] = row["loss_symmetry"]
         if row["episodes"] > 0:
             scalars.update({
                 "Episode/success_rate": row["success_rate"], "Episode/targets_per_episode": row["targets_per_episode"],

@@ -364,3 +364,29 @@ def test_init_starts_the_actor_from_a_policy_file(tmp_path, kernel_file):
         r = runner.invoke(app, [*base, "--out", str(bad), "--init", *args])
         one_line_error(r, needle)
         assert not bad.exists()
+
+
+def test_mirror_loss_makes_the_actor_symmetric(tmp_path, kernel_file):
+    """``ppo.symmetry``: with the mirror loss the PPO update pulls the actor towards left-right
+    symmetry (its action on a mirrored observation closer to its mirrored action than the same
+    run's without it, from the same start), ``loss_symmetry`` is logged, and augmentation runs;
+    ``"off"`` (the paper) passes no ``symmetry_cfg`` to rsl-rl-lib."""
+    from kresl_warp.training.symmetry import mirror_action, mirror_obs
+
+    gaps = {}
+    for mode in ("off", "loss", "augment"):
+        cfg = _small_config(kernel_file, iterations=4)
+        cfg.ppo.symmetry, cfg.ppo.mirror_loss_coeff = mode, 100.0
+        cfg.ppo.output_gain, cfg.ppo.schedule = 1.0, "fixed"  # a fresh actor far from symmetric
+        assert (rsl_rl_config(cfg)["algorithm"]["symmetry_cfg"] is None) == (mode == "off")
+        trainer = Trainer(cfg, tmp_path / mode, NominalPrior())
+        trainer.run()
+        obs = trainer.env.get_observations()  # states the run visits
+        actor = load_policy(tmp_path / mode)
+        with torch.no_grad():
+            a = actor(obs)
+            b = actor(TensorDict({"policy": mirror_obs(obs["policy"])}, batch_size=obs.batch_size))
+        gaps[mode] = float((mirror_action(b) - a).pow(2).mean())
+        logged = [float(r["loss_symmetry"]) for r in _rows(tmp_path / mode)]
+        assert all(math.isnan(v) for v in logged) == (mode == "off")
+    assert gaps["loss"] < 0.5 * gaps["off"], gaps

@@ -43,6 +43,9 @@ ACTIVATIONS = ("elu", "selu", "relu", "crelu", "lrelu", "tanh", "sigmoid", "soft
                "identity")
 """Activation names rsl-rl-lib's ``resolve_nn_activation`` knows."""
 
+SYMMETRY_MODES = ("off", "augment", "loss", "both")
+"""``PPOConfig.symmetry`` values."""
+
 PAPER_ROLLOUT = 20000
 """Paper: environment steps per PPO rollout."""
 PAPER_MINIBATCH = 4000
@@ -89,6 +92,14 @@ class PPOConfig:
     near zero, so the first rollouts are the kernel's own walk (which reaches its targets on the
     training terrains) rather than a random ±2.5 cm perturbation of it; 1 keeps rsl-rl's init."""
     obs_normalization: bool = True
+    symmetry: str = field(default="off", metadata={"choices": SYMMETRY_MODES})
+    """Left-right symmetry in the PPO update (rsl-rl-lib's ``Symmetry`` extension with the A1's
+    mirror, :mod:`kresl_warp.training.symmetry`; not in the paper): ``"augment"`` adds every
+    minibatch's mirror image to it, ``"loss"`` adds ``mirror_loss_coeff`` times the squared
+    difference between the action on a mirrored observation and the mirrored action, ``"both"``
+    does both; ``"off"`` (the paper) neither."""
+    mirror_loss_coeff: float = field(default=1.0, metadata={"ge": 0})
+    """Weight of the mirror loss (``symmetry`` ``"loss"`` or ``"both"``)."""
 
 
 @dataclass
@@ -226,6 +237,18 @@ def _distribution_cfg(p: PPOConfig) -> dict:
     return cfg
 
 
+def _symmetry_cfg(p: PPOConfig) -> dict | None:
+    """rsl-rl-lib's ``symmetry_cfg`` of ``p.symmetry`` (None when off)."""
+    if p.symmetry == "off":
+        return None
+    return {
+        "use_data_augmentation": p.symmetry in ("augment", "both"),
+        "use_mirror_loss": p.symmetry in ("loss", "both"),
+        "mirror_loss_coeff": float(p.mirror_loss_coeff),
+        "data_augmentation_func": "kresl_warp.training.symmetry:augment",
+    }
+
+
 def rsl_rl_config(cfg: TrainConfig) -> dict:
     """The rsl-rl-lib ``train_cfg`` dict of ``cfg`` (what ``OnPolicyRunner`` takes)."""
     p = cfg.ppo
@@ -248,6 +271,7 @@ def rsl_rl_config(cfg: TrainConfig) -> dict:
             "use_clipped_value_loss": True,
             "schedule": p.schedule,
             "desired_kl": float(p.desired_kl),
+            "symmetry_cfg": _symmetry_cfg(p),
         },
         "actor": {
             "class_name": "MLPModel",

@@ -59,7 +59,7 @@ def plot_learning_curve(metrics_csv: Path, png: Path) -> None:
 
 METRIC_FIELDS = (
     "iteration", "env_steps", "wall_s", "learning_rate", "action_std",
-    "loss_value", "loss_surrogate", "loss_entropy",
+    "loss_value", "loss_surrogate", "loss_entropy", "loss_symmetry",
     "episodes", "success_rate", "targets_per_episode", "fall_rate", "episode_length_s", "blowups",
     "reward_per_step", "lin_vel", "ang_vel", "upright", "distance", "roll_pitch", "fall", "target",
     "env_steps_per_s", "total_steps_per_s", "push_force_max",
