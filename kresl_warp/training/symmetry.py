@@ -100,7 +100,7 @@ def mirror_action(action: torch.Tensor) -> torch.Tensor:
 
 def augment(env=None, obs=None, actions=None):
     """rsl-rl-lib's ``data_augmentation_func``: each given batch followed by its mirror image along
-    the batch dimension (every observation group, which are all the 54-float observation), or
+    the batch dimension (every observation group; each is the 54-float observation), or
     None where not given. ``env`` is unused (the mirror depends on the observation layout alone)."""
     if obs is not None:
         obs = torch.cat([obs, obs.apply(mirror_obs)], dim=0)
