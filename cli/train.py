@@ -200,15 +200,15 @@ def train(
         kernel = Path(kernel if kernel is not None else cfg.kernel)
         if cfg.init_policy and not resume:
             cfg.init_policy = str(tr.check_init_policy(cfg.init_policy, cfg).resolve())
-        if procs > 1 and rank is None:  # everything checked: re-run this command in each process
-            raise typer.Exit(code=launch(procs, cpu=True))
-        checks.memory(f"train --envs {cfg.num_envs}", checks.world_bytes(cfg.num_envs)
-                      + cfg.rollout_steps * checks.ROLLOUT_BYTES_PER_STEP, dev)
         import warp as wp
 
         from kresl_warp.envs.prior import load_prior
 
-        prior = load_prior(kernel, str(wp.device_to_torch(dev)))
+        prior = load_prior(kernel, str(wp.device_to_torch(dev)))  # a missing or corrupt kernel: one line
+        if procs > 1 and rank is None:  # everything checked: re-run this command in each process
+            raise typer.Exit(code=launch(procs, cpu=True))
+        checks.memory(f"train --envs {cfg.num_envs}", checks.world_bytes(cfg.num_envs)
+                      + cfg.rollout_steps * checks.ROLLOUT_BYTES_PER_STEP, dev)
         cfg.kernel = str(kernel.resolve())
     except BadInput as exc:
         fail(str(exc))

@@ -48,12 +48,12 @@ def current_rank() -> Rank | None:
 
 def launch(nproc: int, cpu: bool, argv: list[str] | None = None) -> int:
     """Re-run ``kresl train`` (``argv``, default this process's arguments) under torchrun with
-    ``nproc`` processes on this machine; returns torchrun's exit code.
+    ``nproc`` processes on this machine (:func:`torchrun`); returns torchrun's exit code.
 
     On the CPU every rank runs torch on one thread (``OMP_NUM_THREADS=1``): the networks are small
     and the ranks themselves fill the cores."""
     argv = sys.argv[1:] if argv is None else argv
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={nproc}",
+    cmd = [sys.executable, "-m", "kresl_warp.distributed", "--standalone", f"--nproc_per_node={nproc}",
            "-m", "kresl_warp.cli.app", *argv]
     env = dict(os.environ)
     if cpu:
@@ -138,3 +138,34 @@ def shutdown() -> None:
 
     if torch.distributed.is_available() and torch.distributed.is_initialized():
         torch.distributed.destroy_process_group()
+
+
+BAD_INPUT_EXIT = 2
+"""Exit code of a ``kresl`` command refused for bad input (it has printed one line saying why)."""
+
+
+def torchrun() -> None:
+    """``torch.distributed.run`` (this module's ``__main__``), quiet where the ranks have said why
+    they stopped: when a rank exits with :data:`BAD_INPUT_EXIT` (its one-line error is printed),
+    torchrun's own log lines, traceback and failure report are left out and this process exits
+    with 2 too. Any other failure prints torchrun's report and exits with the rank's code."""
+    import logging
+
+    from torch.distributed.elastic.multiprocessing.errors import ChildFailedError
+    from torch.distributed.run import main
+
+    for name in list(logging.root.manager.loggerDict):  # each sets its own level when created
+        if name.startswith("torch.distributed"):
+            logging.getLogger(name).setLevel(logging.CRITICAL)
+    try:
+        main()
+    except ChildFailedError as exc:
+        codes = [f.exitcode for f in exc.failures.values()]
+        if BAD_INPUT_EXIT in codes:
+            sys.exit(BAD_INPUT_EXIT)
+        print(exc, file=sys.stderr)
+        sys.exit(next((c for c in codes if c and c > 0), 1))
+
+
+if __name__ == "__main__":
+    torchrun()

@@ -78,3 +78,26 @@ def test_bad_distributed_options(args, needle, tmp_path):
     assert r.exit_code != 0
     assert needle in r.output
     assert not out.exists()
+
+
+def test_bad_input_under_procs_is_one_line(tmp_path):
+    """A kernel that is not there, with ``--procs 2``: the launching process refuses it in one line
+    before any rank starts; and where ranks do refuse their input (run under the torchrun wrapper
+    directly), their lines are all that is printed (no torchrun traceback or report), exit code 2."""
+    from typer.testing import CliRunner
+
+    from kresl_warp.cli.app import app
+
+    out, missing = tmp_path / "run", tmp_path / "missing.pt"
+    r = CliRunner().invoke(app, ["train", "--kernel", str(missing), "--procs", "2", "--device", "cpu",
+                                 "--out", str(out)])
+    assert r.exit_code == 2 and "not found" in r.output and "Traceback" not in r.output
+    assert not out.exists()
+
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    p = subprocess.run([sys.executable, "-m", "kresl_warp.distributed", "--standalone", "--nproc_per_node=2",
+                        "-m", "kresl_warp.cli.app", "train", "--kernel", str(missing), "--device", "cpu",
+                        "--out", str(out)], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    lines = [ln for ln in (p.stdout + p.stderr).splitlines() if ln.strip() and not ln.startswith("Warp CUDA")]
+    assert p.returncode == 2, p.stderr
+    assert lines == [f"error: kernel file {missing} not found"] * 2, lines
