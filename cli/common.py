@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from kresl_warp.errors import BadInput
+from kresl_warp.errors import BAD_INPUT_EXIT, BadInput
 
 __all__ = ["BadInput", "fail", "check_device", "check_out_file", "run_guarded", "guard", "guard_app",
            "interrupted"]
@@ -16,7 +16,7 @@ __all__ = ["BadInput", "fail", "check_device", "check_out_file", "run_guarded", 
 def fail(message: str) -> None:
     """Print ``error: message`` on stderr and exit with code 2."""
     typer.echo(f"error: {message}", err=True)
-    raise typer.Exit(code=2)
+    raise typer.Exit(code=BAD_INPUT_EXIT)
 
 
 def check_device(device: str) -> str:

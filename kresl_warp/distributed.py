@@ -140,19 +140,17 @@ def shutdown() -> None:
         torch.distributed.destroy_process_group()
 
 
-BAD_INPUT_EXIT = 2
-"""Exit code of a ``kresl`` command refused for bad input (it has printed one line saying why)."""
-
-
 def torchrun() -> None:
     """``torch.distributed.run`` (this module's ``__main__``), quiet where the ranks have said why
-    they stopped: when a rank exits with :data:`BAD_INPUT_EXIT` (its one-line error is printed),
+    they stopped: when a rank exits with :data:`~kresl_warp.errors.BAD_INPUT_EXIT` (its one-line error is printed),
     torchrun's own log lines, traceback and failure report are left out and this process exits
     with 2 too. Any other failure prints torchrun's report and exits with the rank's code."""
     import logging
 
     from torch.distributed.elastic.multiprocessing.errors import ChildFailedError
     from torch.distributed.run import main
+
+    from kresl_warp.errors import BAD_INPUT_EXIT
 
     for name in list(logging.root.manager.loggerDict):  # each sets its own level when created
         if name.startswith("torch.distributed"):
