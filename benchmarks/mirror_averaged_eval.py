@@ -19,13 +19,14 @@ from kresl_warp.training.symmetry import MirrorAveraged
 
 
 def main() -> None:
-    if "--jobs" not in sys.argv or sys.argv[sys.argv.index("--jobs") + 1] != "1":
+    args = sys.argv[1:]
+    if "--jobs" not in args or args[args.index("--jobs") + 1:][:1] != ["1"]:
         sys.exit("error: pass --jobs 1 (sub-processes would load the plain policy)")
     load = train.load_policy
     train.load_policy = lambda *a, **k: MirrorAveraged(load(*a, **k))
     from kresl_warp.cli.app import app
 
-    sys.argv = ["kresl", *sys.argv[1:]]
+    sys.argv = ["kresl", *args]
     app()
 
 
