@@ -103,7 +103,7 @@ for stage in "$@"; do
       tail -n 3 /tmp/collect_none.log /tmp/collect_ext.log 2>/dev/null ;;
     trainpair)
       # two fast-preset runs side by side on one GPU (at 4096 envs neither fills it): /tmp/train4k as the
-      # `train` stage, and /tmp/train4k_b with the extra options in TRAIN_B_ARGS (e.g. "--set env.push.force=100,350")
+      # `train` stage (plus TRAIN_A_ARGS), and /tmp/train4k_b with the extra options in TRAIN_B_ARGS (e.g. "--set env.push.force=100,350")
       log trainpair
       pair() {
         timeout -s INT -k 40 ${TRAIN_TIMEOUT:-420} kresl train --kernel kresl_warp/pretrained/kernel_base.pt --envs ${TRAIN_ENVS:-4096} \
@@ -114,7 +114,7 @@ for stage in "$@"; do
         tar czf "$OUT/$(basename $1).tgz" -C $1 agent.pt checkpoint.pt metrics.csv learning_curve.png train.json command.txt \
           policy.onnx $(cd $1 2>/dev/null && ls best_policy.pt 2>/dev/null)
       }
-      pair /tmp/train4k 0 "" & pair /tmp/train4k_b ${TRAIN_B_SEED:-1} "${TRAIN_B_ARGS:-}" & wait
+      pair /tmp/train4k 0 "${TRAIN_A_ARGS:-}" & pair /tmp/train4k_b ${TRAIN_B_SEED:-1} "${TRAIN_B_ARGS:-}" & wait
       tail -n 4 /tmp/train4k.log /tmp/train4k_b.log ;;
     trainpaper)
       log trainpaper
