@@ -21,6 +21,7 @@
 #                       (EVAL_JOBS processes, default 4: on CUDA all courses share a world, kernel and kernel+agent
 #                       share one; so mpc and kernel(+agent) on the courses and in the push sweep; EVAL_TIMEOUT s)
 #   evalagent           kernel+agent alone on every course and the push sweep, for each policy in EVAL_AGENTS
+#                       (EVAL_PARALLEL=1: side by side)
 #   evalsmoke           a short four-world check: SMOKE_TERRAINS (default stairs,seesaw) x all controllers, 4 episodes,
 #                       --together --jobs 2 (EVAL_TIMEOUT s, default 300)
 #   gather              waits for the fits and tars kernels + metrics
@@ -155,16 +156,22 @@ for stage in "$@"; do
       tar czf "$OUT/eval.tgz" -C /tmp eval ;;
     evalagent)
       # kernel+agent alone (the MPC and kernel rows do not depend on the agent): the courses and the
-      # push sweep for each policy file in EVAL_AGENTS (default: the run's final and best policies)
-      for agent in ${EVAL_AGENTS:-/tmp/train4k/agent.pt /tmp/train4k/best_policy.pt}; do
-        [ -f "$agent" ] || continue
-        name=$(basename "$(dirname "$agent")")_$(basename "$agent" .pt)
+      # push sweep for each policy file in EVAL_AGENTS (default: the run's final and best policies);
+      # EVAL_PARALLEL=1 runs them side by side on the one GPU (each is mostly CPU-bound bookkeeping)
+      evalone() {
+        name=$(basename "$(dirname "$1")")_$(basename "$1" .pt)
         log evalagent "$name"
         ( time timeout ${EVAL_TIMEOUT:-260} kresl eval --terrain all --pushes --controller kernel+agent --device cuda:0 \
-          --agent "$agent" --push-stride ${PUSH_STRIDE:-5} --out /tmp/evalagent_$name ) 2>&1 | grep -v "^Module" | tail -30 \
-          | tee "$OUT/evalagent_$name.txt"
+          --agent "$1" --push-stride ${PUSH_STRIDE:-5} --out /tmp/evalagent_$name ) 2>&1 | grep -v "^Module" | tail -30 \
+          > "$OUT/evalagent_$name.txt"
         tar czf "$OUT/evalagent_$name.tgz" -C /tmp evalagent_$name
-      done ;;
+      }
+      for agent in ${EVAL_AGENTS:-/tmp/train4k/agent.pt /tmp/train4k/best_policy.pt}; do
+        [ -f "$agent" ] || continue
+        if [ "${EVAL_PARALLEL:-0}" = 1 ]; then evalone "$agent" & else evalone "$agent"; fi
+      done
+      wait
+      cat "$OUT"/evalagent_*.txt ;;
     evalsmoke)
       log evalsmoke
       ( time timeout ${EVAL_TIMEOUT:-300} kresl eval --terrain ${SMOKE_TERRAINS:-stairs,seesaw} --controller all --episodes 4 \
