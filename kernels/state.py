@@ -106,11 +106,6 @@ class EpisodeState:
     """Targets reached in the episode. Shape: (num_envs,)."""
     ground_z: wp.array[float]
     """Ground height at the episode's start [m]. Shape: (num_envs,)."""
-    tile: wp.array[wp.int32]
-    """Spawn point (training-mix tile) the episode started on. Shape: (num_envs,)."""
-    level: wp.array[wp.int32]
-    """The env's ramps level under the terrain curriculum (:data:`kresl_warp.envs.episode.ramp_level_kernel`);
-    kept across episodes. Shape: (num_envs,)."""
 
 
 @wp.struct

@@ -251,7 +251,6 @@ class Trainer:
             "cuda_rng": torch.cuda.get_rng_state_all() if self.env.device.startswith("cuda") else None,
             "best": {"success": self.best_success, "meta": self.best_meta, "window": list(self._window)},
             "push_curriculum": self.curriculum.state_dict() if self.curriculum is not None else None,
-            "ramp_levels": torch.from_numpy(self.env.ramp_levels()) if self.cfg.env.ramp_curriculum else None,
         }
         path = self.out / CHECKPOINT
         _atomic_torch_save(state, path)
@@ -275,9 +274,6 @@ class Trainer:
         if self.curriculum is not None and ckpt.get("push_curriculum"):
             self.curriculum.load_state_dict(ckpt["push_curriculum"])
             self._apply_push_level()
-        levels = ckpt.get("ramp_levels")
-        if self.cfg.env.ramp_curriculum and levels is not None and tuple(levels.shape) == (self.env.num_envs,):
-            self.env.set_ramp_levels(levels.cpu().numpy())
         torch.set_rng_state(ckpt["torch_rng"].cpu())
         if ckpt.get("cuda_rng") is not None and self.env.device.startswith("cuda"):
             torch.cuda.set_rng_state_all([s.cpu() for s in ckpt["cuda_rng"]])
@@ -514,7 +510,6 @@ class Trainer:
             "env_steps_per_s": env_fps,
             "total_steps_per_s": total_fps,
             "push_force_max": float(self.env.world.push_cfg.force[1]) if self.cfg.env.push.enabled else 0.0,
-            "ramp_level": float(self.env.ramp_levels().mean()) if self.cfg.env.ramp_curriculum else 0.0,
         }
         for name in TERM_NAMES:
             row[name] = s[name] / steps
@@ -528,7 +523,7 @@ class Trainer:
             "Policy/action_std": row["action_std"], "Reward/per_step": row["reward_per_step"],
             "Perf/env_steps_per_s": row["env_steps_per_s"], "Perf/total_steps_per_s": row["total_steps_per_s"],
             "Perf/env_steps": row["env_steps"], "Episode/count": row["episodes"], "Episode/blowups": row["blowups"],
-            "Curriculum/push_force_max": row["push_force_max"], "Curriculum/ramp_level": row["ramp_level"],
+            "Curriculum/push_force_max": row["push_force_max"],
         }
         from kresl_warp.kernels.reward import TERM_NAMES
 

@@ -17,9 +17,7 @@ meets a plank end on: each plank rises from a lip of U[ramp_lip_min, ramp_lip_ma
 at a slope of U[0, ramp_slope_max_deg] to its middle (a tent, the seesaw's profile before and
 after it tips), with drop-offs along its sides. The evaluation seesaw (a 4.5 cm lip at the foot of
 a 6 deg incline, 1 m wide) is the case it teaches: neither a lip nor an incline alone trips the
-shipped agent, the two together do (docs/deviations.md). With ``ramp_levels`` L > 1 the ramps
-tiles take levels 0 .. L-1 in turn, lips and slopes scaled by (level + 1) / L, for the terrain
-curriculum of the residual env (``ResidualEnvConfig.ramp_curriculum``).
+shipped agent, the two together do (docs/deviations.md).
 """
 
 from __future__ import annotations
@@ -91,12 +89,6 @@ class TrainingMixParams:
     """Steepest incline from an end to the middle [deg] (the seesaw's is 6)."""
     ramp_clear_radius: float = 0.5
     """Planks stay this far from the tile centre (the spawn point) [m]."""
-    ramp_levels: int = 1
-    """Difficulty levels of the ramps tiles (not in the paper): the ramps tiles take levels
-    0 .. ``ramp_levels - 1`` in turn, and the lips and slopes of a level-``l`` tile's planks are
-    those drawn above scaled by ``(l + 1) / ramp_levels``. A terrain curriculum
-    (``ResidualEnvConfig.ramp_curriculum``) moves each env up and down them; 1: every plank as
-    drawn, one level."""
 
 
 class TrainingMix(HeightfieldTerrain):
@@ -142,7 +134,6 @@ class TrainingMix(HeightfieldTerrain):
         require_range(p, "ramp_lip_max", 0.0, 0.5)
         require_range(p, "ramp_slope_max_deg", 0.0, 30.0)
         require_range(p, "ramp_clear_radius", 0.0, 0.5 * p.tile_size)
-        require_range(p, "ramp_levels", 1, 64)
         if p.ramps_fraction > 0.0 and p.ramp_clear_radius + p.ramp_length_max > 0.5 * p.tile_size - p.resolution:
             raise BadInput(f"a {p.ramp_length_max} m plank {p.ramp_clear_radius} m from the centre does not fit a "
                            f"{p.tile_size} m tile: shorter planks (ramp_length_max) or bigger tiles")
@@ -170,16 +161,6 @@ class TrainingMix(HeightfieldTerrain):
             k[n_bumps:n_bumps + n_ramps] = RAMPS
             self._kinds = k = np.random.default_rng([p.seed, 1]).permutation(k)
         return k
-
-    @property
-    def tile_levels(self) -> np.ndarray:
-        """Difficulty level of each ramps tile, 0 .. ``ramp_levels - 1`` in turn over the ramps
-        tiles in index order, and -1 for every other tile. Shape: (tiles_y * tiles_x,), int."""
-        kinds = self.tile_kinds
-        levels = np.full(len(kinds), -1, dtype=np.int32)
-        ramps = np.flatnonzero(kinds == RAMPS)
-        levels[ramps] = np.arange(len(ramps)) % self.params.ramp_levels
-        return levels
 
     @property
     def tile_centres(self) -> np.ndarray:
@@ -253,8 +234,7 @@ class TrainingMix(HeightfieldTerrain):
     @property
     def ramps(self) -> np.ndarray:
         """The planks of every ramps tile, one row each: tile, centre x, y [m], heading [rad],
-        length, width, lip [m], slope [rad] (lip and slope scaled by the tile's level,
-        :attr:`tile_levels`). Shape: (num planks, 8)."""
+        length, width, lip [m], slope [rad]. Shape: (num planks, 8)."""
         r = getattr(self, "_ramps", None)
         if r is None:
             p = self.params
@@ -266,8 +246,6 @@ class TrainingMix(HeightfieldTerrain):
             width = rng.uniform(p.ramp_width_min, p.ramp_width_max, m)
             lip = rng.uniform(p.ramp_lip_min, p.ramp_lip_max, m)
             slope = np.radians(rng.uniform(0.0, p.ramp_slope_max_deg, m))
-            scale = (self.tile_levels[np.repeat(tiles, k)] + 1.0) / p.ramp_levels
-            lip, slope = lip * scale, slope * scale
             sector = 2.0 * np.pi / k
             bearing = (np.tile(np.arange(k), len(tiles)) + rng.uniform(-0.25, 0.25, m)) * sector
             heading = bearing + rng.uniform(-0.2, 0.2, m)

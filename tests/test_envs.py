@@ -226,65 +226,6 @@ def test_spawn_and_targets_on_the_training_mix(device):
     assert d.min() >= 2.5 - 1e-4 and d.max() <= 4.0 + 1e-4
 
 
-def test_spawn_under_the_terrain_curriculum(device):
-    """Under the terrain curriculum the ramps tiles keep their share of the starts, and every
-    ramps start is a tile of its env's own level; bumps keep theirs too."""
-    from kresl_warp.terrains.training_mix import BUMPS, RAMPS, TrainingMix, TrainingMixParams
-
-    mix = TrainingMix(TrainingMixParams(tiles_x=4, tiles_y=4, ramps_fraction=0.375, ramp_levels=3))
-    plan = ep.SpawnPlan.for_terrain(mix, margin=0.5, curriculum=True)
-    n = 6000
-    episode, _ = ep.episode_state(n, device)
-    env_level = np.arange(n) % 3
-    episode.level.assign(env_level.astype(np.int32))
-    pos = wp.zeros(n, dtype=wp.vec3, device=device)
-    wp.launch(ep.respawn_kernel, dim=n, device=device,
-              inputs=[wp.ones(n, dtype=wp.int32, device=device), 3, plan.to_device(device), 0.3],
-              outputs=[episode, make_struct(StartPose, pos=pos, yaw=wp.zeros(n, dtype=float, device=device)),
-                       wp.zeros(n, dtype=wp.vec3, device=device)])
-    tile = mix.tile_of(pos.numpy()[:, :2])
-    assert np.array_equal(tile, episode.tile.numpy())
-    kinds = mix.tile_kinds[tile]
-    # the shares of the draw without the curriculum: bumps_share, then uniform over the other tiles
-    others = np.sum(mix.tile_kinds != BUMPS)
-    assert np.mean(kinds == BUMPS) == pytest.approx(mix.bumps_share, abs=0.03)
-    assert np.mean(kinds == RAMPS) == pytest.approx((1 - mix.bumps_share) * np.sum(mix.tile_kinds == RAMPS) / others,
-                                                   abs=0.03)
-    on_ramps = kinds == RAMPS
-    assert np.array_equal(mix.tile_levels[tile[on_ramps]], env_level[on_ramps])
-    with pytest.raises(BadInput, match="needs the training mix with ramps tiles"):
-        ep.SpawnPlan.for_terrain(TrainingMix(TrainingMixParams(tiles_x=4, tiles_y=4)), curriculum=True)
-    with pytest.raises(BadInput, match="cannot hold 8 levels"):
-        ep.SpawnPlan.for_terrain(TrainingMix(TrainingMixParams(tiles_x=4, tiles_y=4, ramps_fraction=0.375,
-                                                               ramp_levels=8)), curriculum=True)
-
-
-def test_ramp_level_steps(device):
-    """The curriculum's rule, env by env: a ramps episode that ends in a fall goes down a level (not
-    below 0), one that ends with enough targets goes up (not above the top), anything else (still
-    running, too few targets, blown up, another kind of tile) stays."""
-    from kresl_warp.terrains.training_mix import TrainingMix, TrainingMixParams
-
-    mix = TrainingMix(TrainingMixParams(tiles_x=4, tiles_y=4, ramps_fraction=0.375, ramp_levels=3))
-    spawn = ep.SpawnPlan.for_terrain(mix, curriculum=True).to_device(device)
-    ramp_tile, other_tile = int(np.flatnonzero(mix.tile_levels >= 0)[0]), int(np.flatnonzero(mix.tile_levels < 0)[0])
-    #        (done, fall, targets, blown up, ramps tile, level before) -> level after
-    cases = [((1, 1, 0, 0, 1, 1), 0), ((1, 1, 4, 0, 1, 0), 0), ((1, 0, 2, 0, 1, 1), 2), ((1, 0, 3, 0, 1, 2), 2),
-             ((1, 0, 1, 0, 1, 1), 1), ((0, 0, 5, 0, 1, 1), 1), ((1, 0, 3, 1, 1, 1), 1), ((1, 1, 0, 0, 0, 1), 1),
-             ((1, 0, 3, 0, 0, 1), 1)]
-    n = len(cases)
-    col = lambda k: np.array([c[0][k] for c in cases], np.int32)  # noqa: E731
-    episode, outcome = ep.episode_state(n, device)
-    outcome.done.assign(col(0))
-    outcome.fall.assign(col(1))
-    episode.targets_reached.assign(col(2))
-    episode.tile.assign(np.where(col(4) == 1, ramp_tile, other_tile).astype(np.int32))
-    episode.level.assign(col(5))
-    wp.launch(ep.ramp_level_kernel, dim=n, device=device,
-              inputs=[wp.array(col(3), dtype=wp.int32, device=device), spawn, 2], outputs=[outcome, episode])
-    assert episode.level.numpy().tolist() == [c[1] for c in cases]
-
-
 def test_uturn_targets_lie_behind(device):
     """With ``uturn_prob`` p, about a fraction p of the new targets lie behind the trunk within the
     spread of straight back (the rest uniform, of which spread/pi more land there too)."""

@@ -392,27 +392,6 @@ def test_training_mix_ramps():
         make_terrain("training_mix", {"ramps_fraction": "0.25", "tile_size": "4"})
 
 
-def test_training_mix_ramp_levels():
-    """``ramp_levels``: the ramps tiles take the levels in turn, and on the ground itself each
-    plank's lip and its rise to the middle are the one-level plank's scaled by (level + 1) / levels
-    (the slope angle scales, so the rise agrees to tan's curvature)."""
-    base = {"tiles_x": "4", "tiles_y": "4", "ramps_fraction": "0.375"}
-    one = make_terrain("training_mix", base)
-    three = make_terrain("training_mix", {**base, "ramp_levels": "3"})
-    kinds, levels = three.tile_kinds, three.tile_levels
-    assert np.all(levels[kinds != RAMPS] == -1) and np.all(one.tile_levels[kinds == RAMPS] == 0)
-    assert sorted(np.bincount(levels[kinds == RAMPS])) == [2, 2, 2]
-    for (tile, cx, cy, heading, length, *_), level in zip(one.ramps, levels[one.ramps[:, 0].astype(int)]):
-        axis = np.array([math.cos(heading), math.sin(heading)])
-        end = np.array([cx, cy]) + (0.5 * length - 0.06) * axis  # just inside one end
-        mid = np.array([[cx, cy]])
-        scale = (level + 1) / 3
-        assert three.height_at(end[None])[0] == pytest.approx(scale * one.height_at(end[None])[0], abs=1e-4)
-        assert three.height_at(mid)[0] == pytest.approx(scale * one.height_at(mid)[0], abs=0.01)
-    with pytest.raises(BadInput, match="ramp_levels"):
-        make_terrain("training_mix", {**base, "ramp_levels": "0"})
-
-
 # -- CLI ------------------------------------------------------------------------------------------
 def test_cli_list_and_show(tmp_path):
     r = runner.invoke(terrain_app, ["list"])

@@ -222,32 +222,6 @@ def test_train_interrupt_resume_export(tmp_path, kernel_file):
     np.testing.assert_allclose(jit(obs).detach().numpy(), want, rtol=1e-6, atol=1e-6)
 
 
-def test_ramp_levels_survive_a_resume(tmp_path, kernel_file):
-    """Under the terrain curriculum the envs' levels go to the checkpoint and come back on --resume,
-    and metrics.csv logs their mean."""
-    out = tmp_path / "run"
-    cfg = _small_config(kernel_file, iterations=1)
-    cfg.env.terrain = "training_mix"
-    cfg.env.terrain_overrides = {"tiles_x": "4", "tiles_y": "4", "ramps_fraction": "0.375", "ramp_levels": "3"}
-    cfg.env.ramp_curriculum = True
-    cfg.random_episode_start = False  # no episode ends in these few steps, so no level moves by itself
-    levels = np.array([2, 1, 0, 2, 1, 0, 2, 2], np.int32)
-    seen = []
-
-    def set_levels(trainer, row):
-        trainer.env.set_ramp_levels(levels)
-
-    Trainer(cfg, out, NominalPrior(), log=lambda line: None, on_iteration=set_levels).run()
-    saved = torch.load(out / CHECKPOINT, weights_only=True)["ramp_levels"]
-    assert saved.tolist() == levels.tolist()
-    cfg2 = copy.deepcopy(cfg)
-    cfg2.total_steps = 2 * cfg.rollout_steps
-    Trainer(cfg2, out, NominalPrior(), log=lambda line: None, resume=True,
-            on_iteration=lambda trainer, row: seen.append((trainer.env.ramp_levels().tolist(), row["ramp_level"]))).run()
-    assert seen == [(levels.tolist(), pytest.approx(levels.mean()))]
-    assert float(_rows(out)[-1]["ramp_level"]) == pytest.approx(levels.mean())
-
-
 def _run_onnx(path, obs: np.ndarray) -> np.ndarray:
     try:
         import onnxruntime as ort

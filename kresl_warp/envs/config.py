@@ -91,15 +91,6 @@ class ResidualEnvConfig:
     a random tile per episode) or any other registered terrain (a random spawn point per episode)."""
     terrain_overrides: dict[str, str] = field(default_factory=dict)
     """``--set``-style parameter overrides of the terrain."""
-    ramp_curriculum: bool = False
-    """Terrain curriculum on the training mix's ramps tiles (not in the paper; needs
-    ``ramps_fraction > 0``, and ``ramp_levels > 1`` to do anything): each env draws its ramps
-    tiles from its own level of :attr:`TrainingMix.tile_levels` (lips and slopes scaled by
-    ``(level + 1) / ramp_levels``), starting at level 0; an episode there that reaches
-    ``ramp_promote_targets`` targets moves the env up a level, a fall moves it down one
-    (``envs.episode.ramp_level_kernel``). The ramps tiles' share of episodes stays as without it."""
-    ramp_promote_targets: int = field(default=2, metadata={"gt": 0})
-    """Targets a ramps episode must reach without falling for its env to go up a level."""
     seed: int = field(default=0, metadata=SEED)
     """Seed of the spawn, heading and target draws (the world's pushes use ``sim.seed``)."""
 

@@ -17,7 +17,7 @@ so a replayed graph draws new numbers each step and a run is reproducible from i
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import warp as wp
@@ -25,7 +25,6 @@ import warp as wp
 from kresl_warp.kernels.ik import leg_fk
 from kresl_warp.kernels.reward import NUM_TERMS, TERM_NAMES
 from kresl_warp.kernels.state import EpisodeState, RobotView, StartPose, StepOutcome, make_struct
-from kresl_warp.errors import BadInput
 from kresl_warp.kernels.targets import UNBOUNDED
 
 STAT_NAMES = (
@@ -66,8 +65,7 @@ def episode_state(num_envs: int, device) -> tuple[EpisodeState, StepOutcome]:
     :class:`~kresl_warp.kernels.state.StepOutcome` for ``num_envs`` envs on ``device``."""
     zeros = lambda dtype, shape=num_envs: wp.zeros(shape, dtype=dtype, device=device)  # noqa: E731
     episode = make_struct(EpisodeState, episode_index=zeros(wp.int32), episode_step=zeros(wp.int32),
-                          contact_run=zeros(wp.int32), targets_reached=zeros(wp.int32), ground_z=zeros(float),
-                          tile=zeros(wp.int32), level=zeros(wp.int32))
+                          contact_run=zeros(wp.int32), targets_reached=zeros(wp.int32), ground_z=zeros(float))
     outcome = make_struct(StepOutcome, distance=zeros(float), reached=zeros(wp.int32), fall=zeros(wp.int32),
                           timeout=zeros(wp.int32), done=zeros(wp.int32), need_target=zeros(wp.int32),
                           terms=zeros(float, (num_envs, NUM_TERMS)), reward=zeros(float))
@@ -88,16 +86,6 @@ class SpawnPoints:
     """Probability of drawing from ``pool_a``."""
     arena_half: float
     """Half side of the square the episode's targets stay in [m]."""
-    pool_c: wp.array[wp.int32]
-    """Ramps tiles by level (terrain curriculum): level ``l`` is ``pool_c[level_start[l]:level_start[l + 1]]``."""
-    level_start: wp.array[wp.int32]
-    """Offsets of the levels in ``pool_c``. Shape: (num_levels + 1,)."""
-    frac_c: float
-    """Probability of a ramps tile of the env's level when not drawing from ``pool_a`` (0: no curriculum,
-    ``pool_b`` holds every other tile)."""
-    num_levels: int
-    tile_level: wp.array[wp.int32]
-    """Level of each spawn point's ramps tile, -1 where it is none. Shape: (K,)."""
 
 
 # ----------------------------------------------------------------------------------------------
@@ -239,36 +227,6 @@ def clear_episode_kernel(mask: wp.array[wp.int32], episode: EpisodeState):
 
 
 @wp.kernel
-def ramp_level_kernel(
-    blown_up: wp.array[wp.int32],
-    spawn: SpawnPoints,
-    promote_targets: int,
-    outcome: StepOutcome,
-    episode: EpisodeState,
-):
-    """The terrain curriculum's step (``ResidualEnvConfig.ramp_curriculum``; not in the paper):
-    an episode that ends on a ramps tile moves its env's ``level`` down one after a fall, up one
-    (to at most ``spawn.num_levels - 1``) when it reached ``promote_targets`` targets, and leaves
-    it otherwise; blown-up episodes and those on other tiles leave it too. Launch with
-    ``dim=num_envs`` after :data:`episode_stats_kernel` (which counts this step's target) and
-    before :data:`clear_episode_kernel`."""
-    i = wp.tid()
-    if outcome.done[i] == 0 or blown_up[i] != 0:
-        return
-    k = episode.tile[i]
-    if k < 0 or k >= spawn.tile_level.shape[0]:
-        return
-    if spawn.tile_level[k] < 0:
-        return
-    level = episode.level[i]
-    if outcome.fall[i] != 0:
-        level = wp.max(level - 1, 0)
-    elif episode.targets_reached[i] >= promote_targets:
-        level = wp.min(level + 1, spawn.num_levels - 1)
-    episode.level[i] = level
-
-
-@wp.kernel
 def respawn_kernel(
     mask: wp.array[wp.int32],
     seed: int,
@@ -282,16 +240,15 @@ def respawn_kernel(
 
     With probability ``spawn.frac_a`` a point of ``spawn.pool_a`` (e.g. bumps tiles), else of
     ``spawn.pool_b`` (Perlin tiles), uniformly; a uniform heading. The start is ``init_height``
-    above the point. Under the terrain curriculum (``spawn.frac_c > 0``) the draw outside
-    ``pool_a`` is a ramps tile of the env's ``episode.level`` with probability ``spawn.frac_c``.
+    above the point.
 
     Args:
         mask: envs to respawn. Shape: (num_envs,), int32
         seed: random seed.
         spawn: the terrain's spawn points and pools (:class:`SpawnPoints`).
         init_height: trunk height above the ground at reset [m].
-        episode: in/out ``episode_index`` (the draw counter); in ``level``; out ``ground_z``
-            (ground height at the start [m]) and ``tile`` (the spawn point drawn).
+        episode: in/out ``episode_index`` (the draw counter); out ``ground_z`` (ground height at
+            the start [m]).
         start: out, the world's reset position and heading.
         arena: out, target square (centre x, centre y, half side ``spawn.arena_half``) [m].
             Shape: (num_envs,)
@@ -308,18 +265,7 @@ def respawn_kernel(
     if wp.randf(state) < spawn.frac_a:
         k = pool_a[wp.min(int(wp.randf(state) * float(pool_a.shape[0])), pool_a.shape[0] - 1)]
     else:
-        ramp = int(0)
-        if spawn.frac_c > 0.0:  # no extra draw without the curriculum: the same starts as before it
-            if wp.randf(state) < spawn.frac_c:
-                ramp = 1
-        if ramp != 0:
-            level = wp.clamp(episode.level[i], 0, spawn.num_levels - 1)
-            lo = spawn.level_start[level]
-            hi = spawn.level_start[level + 1]
-            k = spawn.pool_c[wp.min(lo + int(wp.randf(state) * float(hi - lo)), hi - 1)]
-        else:
-            k = pool_b[wp.min(int(wp.randf(state) * float(pool_b.shape[0])), pool_b.shape[0] - 1)]
-    episode.tile[i] = k
+        k = pool_b[wp.min(int(wp.randf(state) * float(pool_b.shape[0])), pool_b.shape[0] - 1)]
     pt = spawn.points[k]
     start.pos[i] = wp.vec3(pt[0], pt[1], pt[2] + init_height)
     start.yaw[i] = wp.pi * (2.0 * wp.randf(state) - 1.0)
@@ -364,37 +310,19 @@ class SpawnPlan:
     pool_a: np.ndarray
     """Indices drawn with probability ``frac_a`` (bumps tiles of the training mix). Shape: (Ka,)."""
     pool_b: np.ndarray
-    """Indices drawn otherwise (Perlin and ramps tiles; Perlin only under the terrain
-    curriculum). Shape: (Kb,)."""
+    """Indices drawn otherwise (Perlin and ramps tiles). Shape: (Kb,)."""
     frac_a: float
     arena_half: float
     """Half side of the square around the spawn point that targets stay in [m]."""
-    pool_c: np.ndarray = field(default_factory=lambda: np.zeros(1, np.int32))
-    """Terrain curriculum: the ramps tiles, level by level. Shape: (Kc,)."""
-    level_start: np.ndarray = field(default_factory=lambda: np.array([0, 1], np.int32))
-    """Where each level starts in ``pool_c``, then its length. Shape: (num_levels + 1,)."""
-    frac_c: float = 0.0
-    """Probability of a ramps tile (of the env's level) outside ``pool_a``; 0 without the curriculum."""
-    tile_level: np.ndarray | None = None
-    """Level of each spawn point (-1: not a ramps tile); None: all -1. Shape: (K,)."""
-
-    @property
-    def num_levels(self) -> int:
-        return len(self.level_start) - 1
 
     @classmethod
-    def for_terrain(cls, terrain, margin: float = 0.5, curriculum: bool = False) -> SpawnPlan:
+    def for_terrain(cls, terrain, margin: float = 0.5) -> SpawnPlan:
         """The plan of ``terrain``: ``None`` (flat plane) spawns at the origin, unbounded; a
         :class:`~kresl_warp.terrains.TrainingMix` draws a bumps tile with probability
         ``bumps_share``, else a Perlin or ramps tile, targets inside the tile less ``margin``; any other
-        terrain draws one of its ``spawn_points()`` uniformly, unbounded. ``curriculum`` (the
-        terrain curriculum, a training mix with ramps tiles only) keeps the ramps tiles' share but
-        draws each env's ramps tiles from its own level (:attr:`TrainingMix.tile_levels`)."""
-        from kresl_warp.terrains.training_mix import BUMPS, RAMPS, TrainingMix
+        terrain draws one of its ``spawn_points()`` uniformly, unbounded."""
+        from kresl_warp.terrains.training_mix import BUMPS, TrainingMix
 
-        if curriculum and not (isinstance(terrain, TrainingMix) and np.any(terrain.tile_kinds == RAMPS)):
-            raise BadInput("the terrain curriculum (ramp_curriculum) needs the training mix with ramps tiles "
-                           "(--set ramps_fraction=F, F > 0)")
         if terrain is None:
             pts = np.zeros((1, 3))
             return cls(pts, np.zeros(1, np.int32), np.zeros(1, np.int32), 1.0, UNBOUNDED)
@@ -403,23 +331,10 @@ class SpawnPlan:
             kinds = terrain.tile_kinds
             everything = np.arange(len(pts), dtype=np.int32)
             a = np.flatnonzero(kinds == BUMPS).astype(np.int32)
+            b = np.flatnonzero(kinds != BUMPS).astype(np.int32)
             half = max(0.5 * terrain.params.tile_size - margin, 0.0)
-            if not curriculum:
-                b = np.flatnonzero(kinds != BUMPS).astype(np.int32)
-                return cls(pts, a if len(a) else everything, b if len(b) else everything,
-                           float(terrain.bumps_share), half)
-            levels = terrain.tile_levels
-            num_levels = int(terrain.params.ramp_levels)
-            ramps = np.flatnonzero(kinds == RAMPS)
-            if len(ramps) < num_levels:
-                raise BadInput(f"{len(ramps)} ramps tiles cannot hold {num_levels} levels (ramp_levels): more "
-                               "tiles (tiles_x, tiles_y), a larger ramps_fraction or fewer levels")
-            c = ramps[np.argsort(levels[ramps], kind="stable")].astype(np.int32)
-            start = np.searchsorted(levels[c], np.arange(num_levels + 1)).astype(np.int32)
-            b = np.flatnonzero((kinds != BUMPS) & (kinds != RAMPS)).astype(np.int32)
-            frac_c = len(ramps) / max(int(np.sum(kinds != BUMPS)), 1)
-            return cls(pts, a if len(a) else everything, b if len(b) else c, float(terrain.bumps_share), half,
-                       pool_c=c, level_start=start, frac_c=float(frac_c), tile_level=levels.astype(np.int32))
+            return cls(pts, a if len(a) else everything, b if len(b) else everything,
+                       float(terrain.bumps_share), half)
         pts = np.asarray(terrain.spawn_points(), dtype=np.float64).reshape(-1, 3)
         everything = np.arange(len(pts), dtype=np.int32)
         return cls(pts, everything, everything, 1.0, UNBOUNDED)
@@ -433,10 +348,4 @@ class SpawnPlan:
             pool_b=wp.array(self.pool_b.astype(np.int32), dtype=wp.int32, device=device),
             frac_a=float(self.frac_a),
             arena_half=float(self.arena_half),
-            pool_c=wp.array(self.pool_c.astype(np.int32), dtype=wp.int32, device=device),
-            level_start=wp.array(self.level_start.astype(np.int32), dtype=wp.int32, device=device),
-            frac_c=float(self.frac_c),
-            num_levels=int(self.num_levels),
-            tile_level=wp.array(self.tile_level if self.tile_level is not None
-                                else np.full(len(self.points), -1, np.int32), dtype=wp.int32, device=device),
         )

@@ -145,8 +145,7 @@ class ResidualEnv(VecEnv):
         self.feet = pipe.feet
         """Final foot targets [m] (kernel + residual). Shape: (num_envs, 12)."""
         # episodes
-        plan = ep.SpawnPlan.for_terrain(self.terrain, cfg.target_margin,
-                                       curriculum=cfg.ramp_curriculum and self.plan is None)
+        plan = ep.SpawnPlan.for_terrain(self.terrain, cfg.target_margin)
         self.spawn_plan = plan
         self._spawn = plan.to_device(d)
         if self.plan is not None:
@@ -163,8 +162,6 @@ class ResidualEnv(VecEnv):
         ``timeout`` (60 s or a blow-up), ``done``, ``terms``, ``reward`` ... (num_envs,)."""
         self.episode_index, self.episode_step, self.targets_reached = e.episode_index, e.episode_step, e.targets_reached
         self.contact_run, self.ground_z = e.contact_run, e.ground_z
-        self.ramp_level = e.level
-        """Each env's level under the terrain curriculum (``ResidualEnvConfig.ramp_curriculum``). Shape: (num_envs,)."""
         self.distance, self.reached, self.fall = o.distance, o.reached, o.fall
         self.timeout, self.done = o.timeout, o.done
         self.need_target, self.terms, self.reward = o.need_target, o.terms, o.reward
@@ -255,9 +252,6 @@ class ResidualEnv(VecEnv):
                   device=d)
         wp.launch(ep.episode_stats_kernel, dim=n, inputs=[w.blown_up], outputs=[self.episode, self.outcome, self.stats],
                   device=d)
-        if self.spawn_plan.frac_c > 0.0:
-            wp.launch(ep.ramp_level_kernel, dim=n, inputs=[w.blown_up, self._spawn, int(c.ramp_promote_targets)],
-                      outputs=[self.outcome, self.episode], device=d)
         self._start_episodes(self.done, self.need_target)
 
     def _start_episodes(self, mask: wp.array, need_target: wp.array) -> None:
@@ -334,19 +328,6 @@ class ResidualEnv(VecEnv):
             self._episode_step_t.copy_(value.to(self._episode_step_t.device))
 
     # ------------------------------------------------------------------ statistics
-    def ramp_levels(self) -> np.ndarray:
-        """A host copy of each env's terrain-curriculum level. Shape: (num_envs,), int32."""
-        with self._on_stream():
-            return self.ramp_level.numpy().copy()
-
-    def set_ramp_levels(self, levels) -> None:
-        """Put back levels saved by :meth:`ramp_levels` (a checkpoint of the same env count)."""
-        levels = np.asarray(levels, dtype=np.int32).reshape(-1)
-        if levels.shape != (self.num_envs,):
-            raise ValueError(f"ramp levels must have shape ({self.num_envs},), got {levels.shape}")
-        with self._on_stream():
-            self.ramp_level.assign(levels)
-
     def pop_stats(self) -> dict[str, float]:
         """Sums over all envs since the last call (``episode.STAT_NAMES``), then zeroes them.
         One device-to-host copy: call it once per PPO iteration, not per step."""

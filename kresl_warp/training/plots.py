@@ -62,7 +62,7 @@ METRIC_FIELDS = (
     "loss_value", "loss_surrogate", "loss_entropy", "loss_symmetry",
     "episodes", "success_rate", "targets_per_episode", "fall_rate", "episode_length_s", "blowups",
     "reward_per_step", "lin_vel", "ang_vel", "upright", "distance", "roll_pitch", "fall", "target",
-    "env_steps_per_s", "total_steps_per_s", "push_force_max", "ramp_level",
+    "env_steps_per_s", "total_steps_per_s", "push_force_max",
 )
 """Columns of ``metrics.csv``."""
 
