@@ -10,7 +10,10 @@ import typer
 from kresl_warp.errors import BAD_INPUT_EXIT, BadInput
 
 __all__ = ["BadInput", "fail", "check_device", "check_out_file", "run_guarded", "guard", "guard_app",
-           "interrupted"]
+           "interrupted", "BUFFERS", "check_buffers", "size_buffers"]
+
+BUFFERS = ("cpu", "newton")
+"""``--buffers``: MuJoCo-Warp's contact and constraint buffers sized for the CPU, or Newton's estimate."""
 
 
 def fail(message: str) -> None:
@@ -34,6 +37,23 @@ def check_device(device: str) -> str:
             have = ", ".join(names) or "none"
             fail(f"device {device} is not available on this machine (CUDA devices: {have})")
     return device
+
+
+def check_buffers(buffers: str | None) -> None:
+    """Refuse an unknown ``--buffers`` value."""
+    if buffers is not None and buffers not in BUFFERS:
+        raise BadInput(f"--buffers must be one of {', '.join(BUFFERS)}, got {buffers!r}")
+
+
+def size_buffers(sim, buffers: str | None, device: str, *, evaluation: bool = False) -> None:
+    """Apply ``--buffers`` to a :class:`~kresl_warp.sim.SimConfig`: ``cpu`` (the default on the CPU)
+    fills the contact slots and constraint rows it leaves to Newton (:func:`~kresl_warp.sim.size_for_cpu`,
+    with ``CPU_EVAL_NJMAX`` rows for ``evaluation``); ``newton`` (the default on GPUs) leaves them."""
+    check_buffers(buffers)
+    if (buffers or ("cpu" if device == "cpu" else "newton")) == "cpu":
+        from kresl_warp.sim import CPU_EVAL_NJMAX, CPU_NJMAX, size_for_cpu
+
+        size_for_cpu(sim, njmax=CPU_EVAL_NJMAX if evaluation else CPU_NJMAX)
 
 
 def check_out_file(path: Path, force: bool) -> None:

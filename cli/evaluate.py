@@ -19,7 +19,7 @@ import typer
 
 from kresl_warp import checks
 from kresl_warp import overrides as ov
-from kresl_warp.cli.common import check_device, fail, interrupted
+from kresl_warp.cli.common import check_buffers, check_device, fail, interrupted, size_buffers
 from kresl_warp.config import atomic_write_text, save_config, to_dict
 from kresl_warp.errors import BadInput
 from kresl_warp.evaluation.config import WORLD_DERIVED, WORLD_OWNED, EvalConfig, eval_world
@@ -114,6 +114,10 @@ def eval_cmd(
     together: bool = typer.Option(None, "--together/--separate", help="One world for all terrains (and one "
                                   "for kernel and kernel+agent together), or one per terrain and controller. "
                                   "Default: together on CUDA (launch-bound), separate on CPU or with --video"),
+    buffers: str = typer.Option(None, "--buffers", help="MuJoCo-Warp contact/constraint buffers: cpu (32 contacts "
+                                "and 64 constraint rows per env, at most Newton's estimate on every course; "
+                                "default on the CPU, where every slot costs time) or newton (Newton's estimate; "
+                                "default on GPUs); eval.json reports what the episodes used"),
     force: bool = typer.Option(False, "--force", help="Replace an earlier evaluation in --out and an existing "
                                "--video file"),
     config: Path = ov.config_option(),
@@ -140,6 +144,7 @@ def eval_cmd(
             raise BadInput(f"--jobs must be >= 1, got {jobs}")
         if workers is not None and workers < 0:
             raise BadInput(f"--workers must be >= 0, got {workers}")
+        check_buffers(buffers)
         # the flags above checked as given; then defaults < --config < flags < --set
         cfg = _config(ctx, config, sets, terrain=terrain, controller=controller, episodes=episodes, pushes=pushes,
                       attempts=attempts, time_per_target=time_per_target, kernel=kernel, agent=agent,
@@ -178,6 +183,7 @@ def eval_cmd(
             if video is not None:
                 checks.out_file(video, force, "--video")
         dev = check_device(device)
+        size_buffers(cfg.env.sim, buffers, dev, evaluation=True)  # fills only what --set/--config leave to Newton
         if together is None:
             together = dev.startswith("cuda") and video is None
         if together and video is not None:

@@ -10,7 +10,7 @@ import typer
 
 from kresl_warp import checks
 from kresl_warp import overrides as ov
-from kresl_warp.cli.common import check_device, fail
+from kresl_warp.cli.common import check_buffers, check_device, fail, size_buffers
 from kresl_warp.errors import BadInput
 
 
@@ -32,10 +32,6 @@ def _launch_torchrun(gpus: int) -> None:
     if have < gpus:
         raise BadInput(f"--gpus {gpus} needs {gpus} CUDA devices; this machine has {have}")
     raise typer.Exit(code=launch(gpus, cpu=False))
-
-
-BUFFERS = ("cpu", "newton")
-"""``--buffers``: MuJoCo-Warp's contact and constraint buffers sized for the CPU, or Newton's estimate."""
 
 
 def _resolve(tr, config, sets, *, kernel, steps, envs, device, seed, preset, terrain, push_stride, minutes, init):
@@ -113,8 +109,7 @@ def train(
             raise BadInput(f"--procs must be >= 1, got {procs}")
         if gpus > 1 and procs > 1:
             raise BadInput("--gpus runs one process per GPU, --procs several on the CPU; pass one of them")
-        if buffers is not None and buffers not in BUFFERS:
-            raise BadInput(f"--buffers must be one of {', '.join(BUFFERS)}, got {buffers!r}")
+        check_buffers(buffers)
         if procs > 1:
             if device is not None and device != "cpu":
                 raise BadInput(f"--procs trains on the CPU; for GPUs use --gpus (got --device {device})")
@@ -178,10 +173,7 @@ def train(
             cfg.ranks = max(gpus, procs)
             if procs > 1 and cfg.env.sim.device != "cpu":
                 raise BadInput(f"--procs trains on the CPU; the config's env.sim.device is {cfg.env.sim.device}")
-            if (buffers or ("cpu" if cfg.env.sim.device == "cpu" else "newton")) == "cpu":
-                from kresl_warp.sim import size_for_cpu
-
-                size_for_cpu(cfg.env.sim)  # fills nconmax/njmax only where the config leaves them to Newton
+            size_buffers(cfg.env.sim, buffers, cfg.env.sim.device)  # fills only what the config leaves to Newton
             if rank is not None:  # one torchrun worker of a new run: seed + rank (on --resume its train.json's)
                 cfg.seed, cfg.env.seed, cfg.env.sim.seed = (s + rank.rank
                                                             for s in (cfg.seed, cfg.env.seed, cfg.env.sim.seed))

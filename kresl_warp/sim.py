@@ -44,9 +44,17 @@ CPU_NJMAX = 128
 training mix was seen using at most 36 (9 pyramidal contacts x 4 rows)."""
 
 
-def size_for_cpu(cfg: SimConfig) -> SimConfig:
-    """Size MuJoCo-Warp's contact and constraint buffers for Warp's CPU device (``CPU_NCONMAX``,
-    ``CPU_NJMAX``) where ``cfg`` leaves them to Newton; returns ``cfg``.
+CPU_EVAL_NJMAX = 64
+"""Constraint rows per env for CPU evaluation (``kresl eval --buffers cpu``). Newton's estimate is
+64 on flat ground, the seesaw and the tabletop, 128 on the stairs and 1024 on the sinusoid; 64
+never raises it (MuJoCo-Warp raises a buffer that the start pose already overflows), and every
+``eval.json`` reports the rows and contacts its running episodes used (``buffers``)."""
+
+
+def size_for_cpu(cfg: SimConfig, *, njmax: int = CPU_NJMAX) -> SimConfig:
+    """Size MuJoCo-Warp's contact and constraint buffers for Warp's CPU device (``CPU_NCONMAX``
+    contact slots, ``njmax`` rows: ``CPU_NJMAX`` for training, ``CPU_EVAL_NJMAX`` for evaluation)
+    where ``cfg`` leaves them to Newton; returns ``cfg``.
 
     Many MuJoCo-Warp kernels are launched over every slot of these buffers (the heightfield CCD over
     all contact slots, the constraint update over all rows of every env) and return early on the
@@ -56,7 +64,7 @@ def size_for_cpu(cfg: SimConfig) -> SimConfig:
     if cfg.nconmax is None:
         cfg.nconmax = CPU_NCONMAX
     if cfg.njmax is None:
-        cfg.njmax = CPU_NJMAX
+        cfg.njmax = int(njmax)
     return cfg
 
 
@@ -560,6 +568,15 @@ class World:
             if yaw.shape != (self.num_envs,):
                 raise ValueError(f"start yaw must have shape ({self.num_envs},), got {yaw.shape}")
             self.reset_yaw.assign(yaw)
+
+    @property
+    def buffers(self) -> tuple[wp.array, wp.array, int, int]:
+        """MuJoCo-Warp's buffer use after the last physics step: (constraint rows per env (num_envs,),
+        contacts of all envs (1,), rows per env available, contact slots of all envs available),
+        the arrays on the device (:class:`~kresl_warp.evaluation.tracker.EpisodeTracker` keeps
+        their peaks)."""
+        d = self.solver.mjw_data
+        return d.nefc, d.nacon, int(d.njmax), int(d.naconmax)
 
     def push(self, force: np.ndarray, point: np.ndarray | None = None, duration: float = 0.3, mask=None) -> None:
         """Start a push on the masked envs: world-frame ``force`` (num_envs, 3) [N] applied at

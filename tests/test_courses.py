@@ -103,7 +103,9 @@ def test_eval_together_matches_separate_worlds(tmp_path, monkeypatch):
             moved = np.abs(tb[c][-1] - tb[c][0]).max()
             assert moved > 0.05, (c, moved)  # the robots walked...
             np.testing.assert_allclose(ta[c], tb[c], atol=1e-3)  # ...along the same paths
-    assert a["push_sweep"]["controllers"] == b["push_sweep"]["controllers"]
+    for c, sa in a["push_sweep"]["controllers"].items():  # the buffers' peaks are the world's, not the episodes'
+        sb = b["push_sweep"]["controllers"][c]
+        assert (sa["success"], sa["fall"]) == (sb["success"], sb["fall"])
 
 
 def test_eval_jobs_together_match_one_process(tmp_path, monkeypatch):

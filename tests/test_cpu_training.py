@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from kresl_warp.config import SimConfig
-from kresl_warp.sim import CPU_NCONMAX, CPU_NJMAX, size_for_cpu
+from kresl_warp.sim import CPU_EVAL_NJMAX, CPU_NCONMAX, CPU_NJMAX, size_for_cpu
 
 
 def test_size_for_cpu_fills_only_what_newton_would_size():
@@ -19,6 +19,7 @@ def test_size_for_cpu_fills_only_what_newton_would_size():
     cfg = size_for_cpu(SimConfig(nconmax=64, njmax=None))
     assert (cfg.nconmax, cfg.njmax) == (64, CPU_NJMAX)
     assert SimConfig().nconmax is None and SimConfig().njmax is None  # the default is unchanged
+    assert size_for_cpu(SimConfig(), njmax=CPU_EVAL_NJMAX).njmax == CPU_EVAL_NJMAX  # evaluation's rows
 
 
 def test_sized_buffers_walk_the_training_mix_like_newtons():

@@ -145,6 +145,53 @@ def test_tracker_end_reasons():
     assert s["ends"] == {"running": 1, "success": 1, "fall": 1, "timeout": 1, "blowup": 1}
 
 
+def test_tracker_keeps_buffer_peaks_of_running_episodes():
+    """Constraint rows and world contacts fed step by step: each episode keeps the peaks of the
+    steps it ran (an independent running maximum over the steps before its end), and the summary
+    their largest beside the capacity."""
+    n, steps = 3, 5
+    tr = EpisodeTracker(n, "cpu", 9, 100)
+    rows = np.array([[4, 9, 2], [30, 7, 5], [8, 40, 6], [50, 3, 70], [1, 1, 1]], np.int32)
+    contacts = np.array([10, 25, 18, 60, 5], np.int32)
+    falls = np.zeros((steps, n), np.int32)
+    falls[1, 1] = 1  # env 1 falls in step 1: its later steps do not count
+    falls[2, 0] = 1  # env 0 in step 2
+    z = wp.zeros(n, dtype=wp.int32, device="cpu")
+    rew = wp.zeros(n, dtype=float, device="cpu")
+    for k in range(steps):
+        buf = (wp.array(rows[k], dtype=wp.int32, device="cpu"), wp.array(contacts[k:k + 1], dtype=wp.int32,
+                                                                               device="cpu"), 64, 512)
+        tr.update(wp.array(falls[k], dtype=wp.int32, device="cpu"), z, z, rew, buf)
+    res = tr.results()
+    last = [2, 1, steps - 1]  # the last step each episode ran (its fall step included)
+    assert list(res["rows_peak"]) == [rows[: last[i] + 1, i].max() for i in range(n)] == [30, 9, 70]
+    assert list(res["contacts_peak"]) == [contacts[: last[i] + 1].max() for i in range(n)] == [25, 25, 60]
+    assert list(res["rows_capacity"]) == [64] * n and list(res["contacts_capacity"]) == [512] * n
+    assert summarize(res)["buffers"] == {"rows": [70, 64], "contacts": [60, 512]}
+
+
+def test_eval_cpu_buffers_give_newtons_episodes(tmp_path, monkeypatch):
+    """``kresl eval`` on the CPU sizes MuJoCo-Warp's buffers for it (``--buffers cpu``, the default):
+    on the sinusoid, where Newton's estimate is largest, the kernel's episodes are those of
+    ``--buffers newton`` to the bit, with smaller buffers that the episodes never filled."""
+    monkeypatch.chdir(ROOT)
+    runs = {}
+    for flag in ([], ["--buffers", "newton"]):
+        out = tmp_path / ("newton" if flag else "cpu")
+        r = runner.invoke(app, ["eval", "--terrain", "sinusoidal", "--controller", "kernel", "--episodes", "2",
+                                "--time-per-target", "1.5", "--out", str(out), *flag])
+        assert r.exit_code == 0, r.output
+        runs[out.name] = json.loads((out / "eval.json").read_text())
+    cpu, newton = (runs[k]["terrains"][0]["controllers"]["kernel"] for k in ("cpu", "newton"))
+    for key in ("end", "steps", "targets", "reward_per_step"):
+        assert cpu["episodes"][key] == newton["episodes"][key]
+    (rows, rows_cap), (contacts, contacts_cap) = cpu["summary"]["buffers"].values()
+    (_, rows_cap_n), (_, contacts_cap_n) = newton["summary"]["buffers"].values()
+    assert 0 < rows < rows_cap < rows_cap_n and 0 < contacts < contacts_cap < contacts_cap_n
+    assert runs["cpu"]["config"]["env"]["sim"]["nconmax"] == 32
+    assert runs["newton"]["config"]["env"]["sim"]["nconmax"] is None
+
+
 # ---------------------------------------------------------------------------------------------- pushes
 def test_push_plan_forces_and_points():
     plan, force, point = push_plan(PUSH_FORCES, 10, seed=0)
@@ -215,6 +262,7 @@ def test_residual_env_follows_the_plan():
         (["--terrain", "stairs", "--jobs", "0"], "--jobs must be >= 1"),
         (["--terrain", "stairs", "--episode-range", "3:20"], "not within the 16 episodes"),
         (["--terrain", "stairs", "--episode-range", "a"], "FIRST:STOP"),
+        (["--terrain", "stairs", "--buffers", "big"], "--buffers must be one of"),
     ],
 )
 def test_eval_bad_input(args, needle, tmp_path, monkeypatch):
@@ -269,8 +317,15 @@ def test_eval_jobs_match_one_process(tmp_path, monkeypatch):
     from kresl_warp.evaluation.jobs import part_dir, unit_command, unit_stamp
     from kresl_warp.pretrained import agent_path, kernel_path
 
+    from kresl_warp import overrides as ov
+    from kresl_warp.evaluation.config import eval_world
+    from kresl_warp.sim import CPU_EVAL_NJMAX, size_for_cpu
+
+    world = eval_world()
+    size_for_cpu(world.sim, njmax=CPU_EVAL_NJMAX)  # what the CLI passes on to every part on the CPU
     args = dict(push_stride=5, episodes=2, attempts=1, time_per_target=0.5, kernel=kernel_path("base"),
-                agent=agent_path(), device="cpu", seed=0, sets=None)
+                agent=agent_path(), device="cpu", seed=0, sets=None,
+                world=ov.diff_sets(world, eval_world(), "eval.env."))
     for ctrl, stamp_of in (("kernel", "same"), ("mpc", "other")):
         d = part_dir(parallel, ("flat", ctrl))
         d.mkdir(parents=True)

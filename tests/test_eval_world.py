@@ -29,11 +29,15 @@ def _show(*args) -> dict:
 
 
 def test_default_world_is_the_paper_one():
-    """Without --set the world is the residual env's SPEC defaults with random pushes off."""
+    """Without --set the world is the residual env's SPEC defaults with random pushes off (on the
+    CPU, MuJoCo-Warp's buffers sized for it; ``--buffers newton`` leaves them to Newton)."""
+    from kresl_warp.sim import CPU_EVAL_NJMAX, size_for_cpu
+
     env = _show()["env"]
     assert env["command"] == to_dict(CommandConfig())
     assert env["fall"] == to_dict(FallConfig()) and env["reward"] == to_dict(RewardConfig())
-    assert env["pd"] == to_dict(PDConfig()) and env["sim"] == to_dict(SimConfig())
+    assert env["pd"] == to_dict(PDConfig()) and env["sim"] == to_dict(size_for_cpu(SimConfig(), njmax=CPU_EVAL_NJMAX))
+    assert _show("--buffers", "newton")["env"]["sim"] == to_dict(SimConfig())
     assert env["push"]["enabled"] is False and env["gait"] == "trot"
 
 

@@ -33,6 +33,7 @@ from kresl_warp.evaluation.report import (  # noqa: F401 (re-exported: the CLI r
     PAPER_PUSH,
     PAPER_SUCCESS,
     TERRAIN_HEADER,
+    buffer_use,
     json_ready,
     markdown_table,
     plot_push_sweep,
@@ -68,7 +69,7 @@ def run_episodes(runner, plan: EvalPlan, time_per_target: float, *, label: str =
         if pushes is not None and k == pushes["step"]:
             w.push(pushes["force"], pushes["point"], pushes["duration"])
         runner.step()
-        tracker.update(runner.fall, runner.reached, runner.blown_up, runner.reward)
+        tracker.update(runner.fall, runner.reached, runner.blown_up, runner.reward, w.buffers)
         if recorder is not None and k % recorder.stride == 0 and k <= video_until:
             e = recorder.env
             if tracker.end.numpy()[e] != RUNNING and video_until == max_steps:
@@ -250,5 +251,7 @@ def push_sweep(controllers: list[str], *, attempts: int, device: str, seed: int,
             ok = np.asarray(res["success"], dtype=np.float64)[sl].reshape(len(forces), attempts)
             fell = np.asarray(res["fell"], dtype=np.float64)[sl].reshape(len(forces), attempts)
             out["controllers"][name] = {"success": ok.mean(axis=1).tolist(), "fall": fell.mean(axis=1).tolist()}
+            if "rows_peak" in res:
+                out["controllers"][name]["buffers"] = buffer_use({k: np.asarray(v)[sl] for k, v in res.items()})
     out["controllers"] = {c: out["controllers"][c] for c in controllers}
     return out

@@ -39,7 +39,16 @@ def summarize(res: dict[str, np.ndarray]) -> dict:
         "success": _mean_std(res["success"]),
         "fall": _mean_std(res["fell"]),
         "ends": {name: int(np.sum(res["end"] == code)) for code, name in END_NAMES.items()},
+        **({"buffers": buffer_use(res)} if "rows_peak" in res else {}),
     }
+
+
+def buffer_use(res: dict[str, np.ndarray]) -> dict:
+    """MuJoCo-Warp's buffers while the episodes ran: the peak constraint rows of one env and the
+    peak contacts of one world, each beside the smallest capacity of the episodes' worlds (``[peak,
+    capacity]``; an episode whose env overflows one ends as a blow-up)."""
+    return {"rows": [int(np.max(res["rows_peak"])), int(np.min(res["rows_capacity"]))],
+            "contacts": [int(np.max(res["contacts_peak"])), int(np.min(res["contacts_capacity"]))]}
 
 
 def _fmt(ms) -> str:

@@ -60,6 +60,29 @@ def track_kernel(
         end[i] = 3
 
 
+@wp.kernel
+def buffer_peak_kernel(
+    end: wp.array[wp.int32],
+    rows: wp.array[wp.int32],
+    contacts: wp.array[wp.int32],
+    rows_peak: wp.array[wp.int32],
+    contacts_peak: wp.array[wp.int32],
+):
+    """Keep the peak buffer use of every running episode. Launch with ``dim=num_envs``.
+
+    Args:
+        end: end reasons (``RUNNING`` while the episode counts). Shape: (num_envs,), int32
+        rows: MuJoCo-Warp constraint rows of each env. Shape: (num_envs,), int32
+        contacts: contacts of all envs together. Shape: (1,), int32
+        rows_peak, contacts_peak: in/out peaks while the episode ran. Shape: (num_envs,), int32
+    """
+    i = wp.tid()
+    if end[i] != 0:
+        return
+    rows_peak[i] = wp.max(rows_peak[i], rows[i])
+    contacts_peak[i] = wp.max(contacts_peak[i], contacts[0])
+
+
 class EpisodeTracker:
     """Device counters of ``num_envs`` evaluation episodes (see the module docstring)."""
 
@@ -72,9 +95,20 @@ class EpisodeTracker:
         self.since_target = z(wp.int32)
         self.targets = z(wp.int32)
         self.reward_sum = z(float)
+        self.rows_peak = z(wp.int32)
+        self.contacts_peak = z(wp.int32)
+        self.capacity = (0, 0)
+        """(constraint rows per env, contact slots of the world) of the watched buffers."""
 
-    def update(self, fall: wp.array, reached: wp.array, blown_up: wp.array, reward: wp.array) -> None:
-        """One control step of every env (device only, no host sync)."""
+    def update(self, fall: wp.array, reached: wp.array, blown_up: wp.array, reward: wp.array,
+               buffers: tuple | None = None) -> None:
+        """One control step of every env (device only, no host sync). ``buffers``: the world's
+        :attr:`~kresl_warp.sim.World.buffers` after this step, whose peaks the running episodes keep."""
+        if buffers is not None:
+            rows, contacts, *cap = buffers
+            self.capacity = tuple(cap)
+            wp.launch(buffer_peak_kernel, dim=self.num_envs, inputs=[self.end, rows, contacts],
+                      outputs=[self.rows_peak, self.contacts_peak], device=self.device)
         wp.launch(track_kernel, dim=self.num_envs,
                   inputs=[fall, reached, blown_up, reward, self.num_targets, self.limit_steps],
                   outputs=[self.end, self.steps, self.since_target, self.targets, self.reward_sum],
@@ -86,7 +120,9 @@ class EpisodeTracker:
 
     def results(self) -> dict[str, np.ndarray]:
         """Per-episode results (host copies): ``end`` reason, ``steps``, ``targets`` reached,
-        ``reward_per_step``, ``success`` and ``fell`` flags."""
+        ``reward_per_step``, ``success`` and ``fell`` flags; with buffers watched also ``rows_peak``
+        and ``contacts_peak`` (the episode's peak constraint rows and its world's peak contacts) beside
+        ``rows_capacity`` and ``contacts_capacity``."""
         end = self.end.numpy().copy()
         steps = self.steps.numpy().copy()
         rsum = self.reward_sum.numpy().astype(np.float64)
@@ -97,4 +133,7 @@ class EpisodeTracker:
             "reward_per_step": rsum / np.maximum(steps, 1),
             "success": end == SUCCESS,
             "fell": end == FALL,
+            **({"rows_peak": self.rows_peak.numpy().copy(), "rows_capacity": np.full(self.num_envs, self.capacity[0]),
+                "contacts_peak": self.contacts_peak.numpy().copy(),
+                "contacts_capacity": np.full(self.num_envs, self.capacity[1])} if self.capacity[0] else {}),
         }
