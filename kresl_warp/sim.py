@@ -575,7 +575,7 @@ class World:
         contacts of all envs (1,), rows per env available, contact slots of all envs available),
         the arrays on the device (:class:`~kresl_warp.evaluation.tracker.EpisodeTracker` keeps
         their peaks)."""
-        d = self.solver.mjw_data
+        d = self.mjw_data
         return d.nefc, d.nacon, int(d.njmax), int(d.naconmax)
 
     def push(self, force: np.ndarray, point: np.ndarray | None = None, duration: float = 0.3, mask=None) -> None:
