@@ -16,7 +16,9 @@ Configurations (``--configs``, comma separated):
 * ``main``: plain ``kresl train`` of another checkout (``--old-root DIR``, e.g. the main branch),
   to check that ``old`` is the code before #26;
 * ``buffers``: buffers sized for the CPU (``--buffers cpu``, the new CPU default), one process;
-* ``procs2``: sized buffers and two gloo ranks (``--procs 2``, ``--envs`` split between them).
+* ``procs2``: sized buffers and two gloo ranks (``--procs 2``, ``--envs`` split between them);
+* ``c``: the MuJoCo C engine (``--engine mujoco-c``), one process, its rollout on every core;
+* ``c-procs2``: the MuJoCo C engine in two ranks, one thread each.
 
 It prints one line per run, then the medians and each one's ratio to ``old``, plus the load
 average before and after; with ``--curves`` also the per-iteration learning numbers of the
@@ -49,6 +51,8 @@ CONFIGS = {
     "old": ["--buffers", "newton"],
     "buffers": ["--buffers", "cpu"],
     "procs2": ["--buffers", "cpu", "--procs", "2"],
+    "c": ["--buffers", "cpu", "--engine", "mujoco-c"],
+    "c-procs2": ["--buffers", "cpu", "--engine", "mujoco-c", "--procs", "2"],
     "main": [],
 }
 

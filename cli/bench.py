@@ -9,7 +9,7 @@ from pathlib import Path
 import typer
 
 from kresl_warp import checks
-from kresl_warp.cli.common import check_device, fail
+from kresl_warp.cli.common import ENGINE_HELP, apply_engine, check_device, fail, run_guarded
 
 
 def bench(
@@ -19,6 +19,7 @@ def bench(
     terrain: str = typer.Option("flat", help="Terrain to stand on (see `kresl terrain list`)"),
     out: Path = typer.Option(None, help="Write the results as JSON here"),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing --out file"),
+    engine: str = typer.Option("mujoco-warp", "--engine", help=ENGINE_HELP),
 ) -> None:
     """Bare physics steps/s (Newton alone) and full control steps/s (command generator + gait +
     IK + 5x PD/physics), their ratio, env-steps/s, GPU memory and compile time."""
@@ -29,6 +30,9 @@ def bench(
     if out is not None:
         checks.out_file(out, force)
     device = check_device(device)
+    from kresl_warp.config import SimConfig
+
+    run_guarded(apply_engine, SimConfig(), engine, device)
     checks.memory(f"bench --envs {max(envs)}", checks.world_bytes(max(envs)), device)
     terrain_obj = None
     if terrain != "flat":
@@ -47,12 +51,13 @@ def bench(
     results = []
     for n in envs:
         with console.status(f"[bold]bench {n} envs on {device}[/]") as status:
-            r = run_bench(device, n, seconds, terrain=terrain_obj, progress=lambda m: status.update(f"{n} envs: {m}"))
+            r = run_bench(device, n, seconds, terrain=terrain_obj, engine=engine,
+                          progress=lambda m: status.update(f"{n} envs: {m}"))
         results.append(r)
         if out is not None:  # as they come: a Ctrl-C or a crash keeps the sizes measured so far
             atomic_write_text(out, json.dumps([dataclasses.asdict(r) for r in results], indent=2) + "\n")
 
-    table = Table(title=f"kresl bench — {results[0].device_name} ({device}), terrain {terrain}")
+    table = Table(title=f"kresl bench — {results[0].device_name} ({device}), terrain {terrain}, {engine}")
     for col in ("envs", "physics steps/s", "control (phys steps/s)", "ratio", "env-steps/s", "GPU MB", "build s",
                 "compile s", "blow-ups", "falls"):
         table.add_column(col, justify="right")

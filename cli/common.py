@@ -10,7 +10,7 @@ import typer
 from kresl_warp.errors import BAD_INPUT_EXIT, BadInput
 
 __all__ = ["BadInput", "fail", "check_device", "check_out_file", "run_guarded", "guard", "guard_app",
-           "interrupted", "BUFFERS", "check_buffers", "size_buffers"]
+           "interrupted", "BUFFERS", "check_buffers", "size_buffers", "ENGINE_HELP", "check_engine", "apply_engine"]
 
 BUFFERS = ("cpu", "newton")
 """``--buffers``: MuJoCo-Warp's contact and constraint buffers sized for the CPU, or Newton's estimate."""
@@ -54,6 +54,29 @@ def size_buffers(sim, buffers: str | None, device: str, *, evaluation: bool = Fa
         from kresl_warp.sim import CPU_EVAL_NJMAX, CPU_NJMAX, size_for_cpu
 
         size_for_cpu(sim, njmax=CPU_EVAL_NJMAX if evaluation else CPU_NJMAX)
+
+
+ENGINE_HELP = ("Physics library stepping the MuJoCo model: mujoco-warp (default, any device) or mujoco-c "
+               "(MuJoCo's C library over all envs on the CPU's cores, CPU only; env.sim.threads sets the threads)")
+"""Help of ``--engine`` (``kresl train``, ``kresl eval``)."""
+
+
+def check_engine(engine: str | None) -> None:
+    """Refuse an unknown ``--engine`` value."""
+    from kresl_warp.config import ENGINES
+
+    if engine is not None and engine not in ENGINES:
+        raise BadInput(f"--engine must be one of {', '.join(ENGINES)}, got {engine!r}")
+
+
+def apply_engine(sim, engine: str | None, device: str) -> None:
+    """Apply ``--engine`` (``None``: keep the config's) to a :class:`~kresl_warp.sim.SimConfig` and
+    refuse the MuJoCo C engine off the CPU."""
+    check_engine(engine)
+    if engine is not None:
+        sim.engine = engine
+    if sim.engine == "mujoco-c" and device != "cpu":
+        raise BadInput(f"the mujoco-c engine runs on the CPU only, not on {device}; drop --engine or use --device cpu")
 
 
 def check_out_file(path: Path, force: bool) -> None:

@@ -19,7 +19,8 @@ import typer
 
 from kresl_warp import checks
 from kresl_warp import overrides as ov
-from kresl_warp.cli.common import check_buffers, check_device, fail, interrupted, size_buffers
+from kresl_warp.cli.common import (ENGINE_HELP, apply_engine, check_buffers, check_device, check_engine, fail,
+                                   interrupted, size_buffers)
 from kresl_warp.config import atomic_write_text, save_config, to_dict
 from kresl_warp.errors import BadInput
 from kresl_warp.evaluation.config import WORLD_DERIVED, WORLD_OWNED, EvalConfig, eval_world
@@ -118,6 +119,7 @@ def eval_cmd(
                                 "and 64 constraint rows per env, at most Newton's estimate on every course; "
                                 "default on the CPU, where every slot costs time) or newton (Newton's estimate; "
                                 "default on GPUs); eval.json reports what the episodes used"),
+    engine: str = typer.Option(None, "--engine", help=ENGINE_HELP),
     force: bool = typer.Option(False, "--force", help="Replace an earlier evaluation in --out and an existing "
                                "--video file"),
     config: Path = ov.config_option(),
@@ -145,6 +147,7 @@ def eval_cmd(
         if workers is not None and workers < 0:
             raise BadInput(f"--workers must be >= 0, got {workers}")
         check_buffers(buffers)
+        check_engine(engine)
         # the flags above checked as given; then defaults < --config < flags < --set
         cfg = _config(ctx, config, sets, terrain=terrain, controller=controller, episodes=episodes, pushes=pushes,
                       attempts=attempts, time_per_target=time_per_target, kernel=kernel, agent=agent,
@@ -184,6 +187,7 @@ def eval_cmd(
                 checks.out_file(video, force, "--video")
         dev = check_device(device)
         size_buffers(cfg.env.sim, buffers, dev, evaluation=True)  # fills only what --set/--config leave to Newton
+        apply_engine(cfg.env.sim, engine, dev)
         if together is None:
             together = dev.startswith("cuda") and video is None
         if together and video is not None:
@@ -214,6 +218,10 @@ def eval_cmd(
         nworkers = _default_workers() if workers is None else workers
         if jobs is None:
             jobs = default_jobs(dev, video is not None)
+        if cfg.env.sim.engine == "mujoco-c" and cfg.env.sim.threads == 0:  # the cores shared by the --jobs
+            from kresl_warp.mujoco_c import default_threads
+
+            cfg.env.sim.threads = default_threads(jobs)
         # the config as it runs: lists, weights, workers, jobs and together resolved
         cfg.terrain, cfg.controller, cfg.device = ",".join(names) or None, ",".join(ctrls), dev
         cfg.kernel, cfg.agent = str(kernel), str(agent) if policy is not None else ""

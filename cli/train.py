@@ -10,7 +10,7 @@ import typer
 
 from kresl_warp import checks
 from kresl_warp import overrides as ov
-from kresl_warp.cli.common import check_buffers, check_device, fail, size_buffers
+from kresl_warp.cli.common import ENGINE_HELP, apply_engine, check_buffers, check_device, check_engine, fail, size_buffers
 from kresl_warp.errors import BadInput
 
 
@@ -93,6 +93,7 @@ def train(
     buffers: str = typer.Option(None, "--buffers", help="MuJoCo-Warp contact/constraint buffers: cpu (32 contacts "
                                 "and 128 constraint rows per env; default on the CPU, where every slot costs "
                                 "time) or newton (Newton's estimate, 128 and 1024; default on GPUs)"),
+    engine: str = typer.Option(None, "--engine", help=ENGINE_HELP),
 ) -> None:
     """Train the residual agent with PPO (rsl-rl-lib): TensorBoard logs, atomic checkpoints,
     Ctrl-C saves, --resume continues; ONNX + TorchScript policy and a learning curve at the end."""
@@ -110,6 +111,7 @@ def train(
         if gpus > 1 and procs > 1:
             raise BadInput("--gpus runs one process per GPU, --procs several on the CPU; pass one of them")
         check_buffers(buffers)
+        check_engine(engine)
         if procs > 1:
             if device is not None and device != "cpu":
                 raise BadInput(f"--procs trains on the CPU; for GPUs use --gpus (got --device {device})")
@@ -180,6 +182,7 @@ def train(
         if rank is not None and gpus > 1:  # one torchrun worker per GPU: its own GPU
             cfg.env.sim.device = f"cuda:{rank.local_rank}"
         dev = cfg.env.sim.device = check_device(cfg.env.sim.device)
+        apply_engine(cfg.env.sim, engine, dev)
         if show_config:
             ov.show({"train": cfg})
         if dev.startswith("cuda"):
@@ -213,13 +216,14 @@ def train(
                      ["--init", cfg.init_policy] if cfg.init_policy and not resume else []) + (
                      ["--push-stride", str(push_stride)] if push_stride is not None else []) + (
                      ["--gpus", str(gpus)] if gpus > 1 else []) + (["--procs", str(procs)] if procs > 1 else []) + (
-                     ["--buffers", buffers] if buffers is not None else [])
+                     ["--buffers", buffers] if buffers is not None else []) + (
+                     ["--engine", engine] if engine is not None else [])
     else:  # the file's settings, then only the flags given (a flag not given would override the file)
         given = [("--kernel", kernel_flag and cfg.kernel), ("--steps", steps), ("--envs", envs), ("--device", device),
                  ("--seed", seed), ("--preset", preset), ("--terrain", terrain), ("--minutes", minutes),
                  ("--init", init and cfg.init_policy), ("--push-stride", push_stride),
                  ("--gpus", gpus if gpus > 1 else None), ("--procs", procs if procs > 1 else None),
-                 ("--buffers", buffers)]
+                 ("--buffers", buffers), ("--engine", engine)]
         words = ["kresl", "train", "--config", str(Path(config).resolve()), "--out", str(out)] + [
             w for flag, v in given if v is not None for w in (flag, str(v))]
     words += [w for item in sets or [] for w in ("--set", item)]

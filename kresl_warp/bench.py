@@ -105,11 +105,15 @@ class BenchResult:
     gpu_mem_mb: float | None
     blowups: int
     falls: int
+    engine: str = "mujoco-warp"
+    """The physics library (:attr:`~kresl_warp.config.SimConfig.engine`)."""
 
 
 def _time_replays(graph_or_fn, seconds: float, device) -> tuple[int, float]:
     """Replay until ``seconds`` have passed (checked every batch); returns (replays, elapsed)."""
-    run = (lambda: wp.capture_launch(graph_or_fn)) if not callable(graph_or_fn) else graph_or_fn
+    from kresl_warp.sim import replay
+
+    run = (lambda: replay(graph_or_fn)) if not callable(graph_or_fn) else graph_or_fn
     batch, count = 10, 0
     wp.synchronize_device(device)
     t0 = time.perf_counter()
@@ -124,14 +128,16 @@ def _time_replays(graph_or_fn, seconds: float, device) -> tuple[int, float]:
         batch = min(batch * 2, 1000)
 
 
-def run_bench(device: str, num_envs: int, seconds: float = 5.0, terrain=None, progress=None) -> BenchResult:
-    """Measure bare physics and full control-step throughput on ``device`` with ``num_envs`` envs."""
+def run_bench(device: str, num_envs: int, seconds: float = 5.0, terrain=None, progress=None,
+              engine: str = "mujoco-warp") -> BenchResult:
+    """Measure bare physics and full control-step throughput on ``device`` with ``num_envs`` envs
+    (physics by ``engine``, :attr:`~kresl_warp.config.SimConfig.engine`)."""
     from kresl_warp.sim import LaunchGraph, World
 
     wp.config.log_level = wp.LOG_WARNING
     dev = wp.get_device(device)
     t0 = time.perf_counter()
-    world = World(SimConfig(num_envs=num_envs, device=device), terrain=terrain)
+    world = World(SimConfig(num_envs=num_envs, device=device, engine=engine), terrain=terrain)
     build_s = time.perf_counter() - t0
     if terrain is not None:  # start on the course's spawn points, not inside its ground at the origin
         spawn = np.asarray(terrain.spawn_points(), dtype=np.float64)
@@ -175,6 +181,6 @@ def run_bench(device: str, num_envs: int, seconds: float = 5.0, terrain=None, pr
         terrain=getattr(terrain, "name", "flat"), build_s=build_s, compile_s=compile_s,
         physics_steps_per_s=phys, control_physics_steps_per_s=control_phys, ratio=control_phys / phys,
         env_steps_per_s=env_steps, gpu_mem_mb=mem, blowups=int(world.blowup_count.numpy().sum()),
-        falls=int(bodies.sum()),
+        falls=int(bodies.sum()), engine=engine,
     )
 

@@ -177,6 +177,10 @@ class PushConfig:
     each control step — one fifth of that impulse."""
 
 
+ENGINES = ("mujoco-warp", "mujoco-c")
+"""Physics engines of a World: MuJoCo-Warp (any device) and MuJoCo's C library (CPU only)."""
+
+
 @dataclass
 class SimConfig:
     """The batched world: N A1s, each in its own Newton world, on SolverMuJoCo (MuJoCo-Warp)."""
@@ -205,6 +209,11 @@ class SimConfig:
     """Gravity along world z [m/s^2]."""
     use_graph: bool = True
     """Capture the control step as one graph (CUDA graph on GPU, Warp's CPU capture on CPU)."""
+    engine: str = field(default="mujoco-warp", metadata={"choices": ENGINES})
+    """Physics library stepping Newton's MuJoCo model: ``mujoco-warp`` (any device) or ``mujoco-c``,
+    MuJoCo's C library over all envs on ``threads`` threads (CPU only; :mod:`kresl_warp.mujoco_c`)."""
+    threads: int = field(default=0, metadata={"ge": 0})
+    """Threads of the ``mujoco-c`` engine; 0: the cores this process may use, divided by the ranks."""
     seed: int = field(default=0, metadata=SEED)
 
     @property

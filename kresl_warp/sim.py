@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
-from kresl_warp.config import NUM_JOINTS, PDConfig, PushConfig, SimConfig, STAND_Q, LEG_NAMES
+from kresl_warp import mujoco_c
+from kresl_warp.config import ENGINES, NUM_JOINTS, PDConfig, PushConfig, SimConfig, STAND_Q, LEG_NAMES
 from kresl_warp.kernels.pd import pd_kernel
 from kresl_warp.kernels.push import PushState, apply_push_kernel, push_schedule_kernel, start_push_kernel
 from kresl_warp.kernels.state import JointState, PDTargets, RobotView, StartPose, TrunkState, make_struct
@@ -172,6 +173,29 @@ def _contacts_kernel(
 
 
 @wp.kernel
+def _sensor_contacts_kernel(
+    sensors: wp.array3d[float],
+    threshold: float,
+    foot_contact: wp.array2d[wp.int32],
+    body_contact: wp.array[wp.int32],
+):
+    """dim num_envs: the MuJoCo C engine's contact sensors (num_envs, 9, [count, nearest distance];
+    feet in leg order, then trunk and thighs) -> foot contacts and body (fall) contacts, with the
+    threshold of :func:`_contacts_kernel`."""
+    e = wp.tid()
+    body = int(0)
+    for k in range(sensors.shape[1]):
+        touch = int(0)
+        if sensors[e, k, 0] > 0.0 and sensors[e, k, 1] <= threshold:
+            touch = 1
+        if k < 4:
+            foot_contact[e, k] = touch
+        elif touch != 0:
+            body = 1
+    body_contact[e] = body
+
+
+@wp.kernel
 def _blowup_kernel(
     joints: JointState,
     overflow: wp.array[wp.int32],
@@ -257,6 +281,7 @@ class World:
         self._robot_template = robot
 
         builder = newton.ModelBuilder(gravity=(0.0, 0.0, cfg.gravity))
+        newton.solvers.SolverMuJoCo.register_custom_attributes(builder)  # the terrain's heightfield base
         builder.replicate(robot, n)
         if terrain is None:
             builder.add_ground_plane()
@@ -274,7 +299,18 @@ class World:
             solver_kw["nconmax"] = cfg.nconmax
         if cfg.njmax is not None:
             solver_kw["njmax"] = cfg.njmax
-        self.solver = newton.solvers.SolverMuJoCo(model, **solver_kw)
+        if cfg.engine not in ENGINES:
+            raise ValueError(f"engine must be one of {', '.join(ENGINES)}, got {cfg.engine!r}")
+        self.engine = None
+        """:class:`~kresl_warp.mujoco_c.MuJoCoCEngine` with ``engine="mujoco-c"``, else ``None``."""
+        if cfg.engine == "mujoco-c":
+            if not self.device.is_cpu:
+                raise ValueError(f"engine mujoco-c runs on the CPU only, not on {self.device}")
+            self.solver = mujoco_c.solver_class()(model, **solver_kw)
+            self.engine = mujoco_c.MuJoCoCEngine(self.solver, n, self.dt, cfg.threads or mujoco_c.default_threads())
+            self.solver._mujoco_warp_step = lambda: host_call(self.engine.step)
+        else:
+            self.solver = newton.solvers.SolverMuJoCo(model, **solver_kw)
         self.observables = self.solver.observables(["overflow"])
 
         self.state_0 = model.state()
@@ -287,6 +323,9 @@ class World:
         self._group()
         self.control_hooks: list[Callable[[], None]] = []
         """Per-control-step launches run before the substeps (controllers); see :meth:`step`."""
+        self.graph_keys: list[Callable[[], object]] = []
+        """The Python state the hooks branch on (e.g. a held command), one hashable value per
+        function: a change gives the control step its own captured graph."""
         self._step_graph = LaunchGraph(self._control_step, self.device, cfg.use_graph, save=self._save_step_state)
         self.steps = 0
 
@@ -452,15 +491,19 @@ class World:
     def _post(self) -> None:
         n, d = self.num_envs, self.device
         data = self.mjw_data
-        wp.launch(_zero_contacts_kernel, dim=n, outputs=[self.foot_contact, self.body_contact], device=d)
-        wp.launch(
-            _contacts_kernel,
-            dim=data.contact.dist.shape[0],
-            inputs=[data.nacon, data.contact.geom, data.contact.dist, data.contact.worldid, self.geom_role,
-                    float(self.cfg.contact_dist)],
-            outputs=[self.foot_contact, self.body_contact],
-            device=d,
-        )
+        if self.engine is not None:
+            wp.launch(_sensor_contacts_kernel, dim=n, inputs=[self.engine.contacts, float(self.cfg.contact_dist)],
+                      outputs=[self.foot_contact, self.body_contact], device=d)
+        else:
+            wp.launch(_zero_contacts_kernel, dim=n, outputs=[self.foot_contact, self.body_contact], device=d)
+            wp.launch(
+                _contacts_kernel,
+                dim=data.contact.dist.shape[0],
+                inputs=[data.nacon, data.contact.geom, data.contact.dist, data.contact.worldid, self.geom_role,
+                        float(self.cfg.contact_dist)],
+                outputs=[self.foot_contact, self.body_contact],
+                device=d,
+            )
         wp.launch(
             _blowup_kernel,
             dim=n,
@@ -490,10 +533,12 @@ class World:
         self._post()
 
     def _graph_key(self) -> tuple:
-        """What the captured control step depends on besides its arrays: the hooks, the push switch
-        and the push distribution (launch arguments; a training curriculum changes the force range)."""
+        """What the captured control step depends on besides its arrays: the hooks and the state they
+        branch on (:attr:`graph_keys`), the push switch and the push distribution (launch arguments;
+        a training curriculum changes the force range)."""
         c = self.push_cfg
-        return tuple(id(h) for h in self.control_hooks), c.enabled, tuple(c.force), tuple(c.interval), c.duration
+        return (tuple(id(h) for h in self.control_hooks), tuple(k() for k in self.graph_keys), c.enabled,
+                tuple(c.force), tuple(c.interval), c.duration)
 
     def step(self) -> None:
         """Advance one control step (``substeps`` physics steps). Replays the captured graph
@@ -570,11 +615,13 @@ class World:
             self.reset_yaw.assign(yaw)
 
     @property
-    def buffers(self) -> tuple[wp.array, wp.array, int, int]:
+    def buffers(self) -> tuple[wp.array, wp.array, int, int] | None:
         """MuJoCo-Warp's buffer use after the last physics step: (constraint rows per env (num_envs,),
         contacts of all envs (1,), rows per env available, contact slots of all envs available),
         the arrays on the device (:class:`~kresl_warp.evaluation.tracker.EpisodeTracker` keeps
-        their peaks)."""
+        their peaks); ``None`` with the MuJoCo C engine, which sizes its buffers per env as it goes."""
+        if self.engine is not None:
+            return None
         d = self.mjw_data
         return d.nefc, d.nacon, int(d.njmax), int(d.naconmax)
 
@@ -658,6 +705,10 @@ class LaunchGraph:
       so every call's effect comes from a replay (:meth:`capture` does the first two alone).
 
     ``use_graph=False`` always runs ``fn`` plainly.
+
+    A host function that ``fn`` must run between its kernels (the MuJoCo C engine's physics) goes
+    through :func:`host_call`: captured, the graph is split there and replayed as its kernel
+    stretches with the host calls between them, in order.
     """
 
     def __init__(self, fn: Callable[[], None], device, use_graph: bool = True,
@@ -680,9 +731,18 @@ class LaunchGraph:
         self._capture(key)
 
     def _capture(self, key) -> None:
-        with wp.ScopedCapture(device=self.device, force_module_load=False) as cap:
-            self.fn()
-        self._graphs[key] = cap.graph
+        segments = _Segments(self.device)
+        _RECORDING.append(segments)
+        try:
+            wp.capture_begin(device=self.device, force_module_load=False)
+            try:
+                self.fn()
+            finally:
+                segments.parts.append(wp.capture_end(device=self.device))
+        finally:
+            _RECORDING.pop()
+        parts = segments.parts
+        self._graphs[key] = parts[0] if len(parts) == 1 else tuple(parts)
 
     def __call__(self, key=None) -> None:
         if not self.use_graph:
@@ -696,7 +756,43 @@ class LaunchGraph:
                 return
             self.capture(key)
             graph = self._graphs[key]
+        replay(graph)
+
+
+def replay(graph) -> None:
+    """Launch a graph captured by :class:`LaunchGraph`: one Warp graph, or the tuple of kernel
+    stretches and host calls of a step split by :func:`host_call`."""
+    if isinstance(graph, tuple):
+        for part in graph:
+            part() if callable(part) else wp.capture_launch(part)
+    else:
         wp.capture_launch(graph)
+
+
+class _Segments:
+    """The parts of a graph being captured: graphs of kernels and the host calls between them."""
+
+    def __init__(self, device):
+        self.device = device
+        self.parts: list = []
+
+    def split(self, fn: Callable[[], None]) -> None:
+        self.parts.append(wp.capture_end(device=self.device))
+        self.parts.append(fn)
+        wp.capture_begin(device=self.device, force_module_load=False)
+
+
+_RECORDING: list[_Segments] = []
+"""The captures in progress (innermost last)."""
+
+
+def host_call(fn: Callable[[], None]) -> None:
+    """Run the host function ``fn`` as a step of the kernel sequence being launched: now, or, inside
+    a :class:`LaunchGraph` capture, at its place in every replay (the graph is split around it)."""
+    if _RECORDING:
+        _RECORDING[-1].split(fn)
+    else:
+        fn()
 
 
 def _view(base: wp.array, dtype, shape: tuple, strides: tuple, offset_bytes: int) -> wp.array:

@@ -29,3 +29,33 @@ def robot_view(root_tf=None, root_vel=None, joint_pos=None, joint_vel=None):
         joint_pos=joint_pos if joint_pos is not None else wp.zeros((n, 12), dtype=float, device=d),
         joint_vel=joint_vel if joint_vel is not None else wp.zeros((n, 12), dtype=float, device=d),
     )
+
+
+def training_mix_rollout(sim, steps: int, residual_scale: float = 0.3):
+    """The residual env as training runs it — the shipped kernel chasing targets on the training mix
+    with the fast preset's pushes — stepped ``steps`` times with seeded random residuals of
+    ``residual_scale``. ``sim``: its :class:`~kresl_warp.config.SimConfig` (num_envs, engine, buffers).
+    Returns the env and per step the policy observations, rewards and share of feet down."""
+    from pathlib import Path
+
+    import numpy as np
+    import torch
+
+    import kresl_warp
+    from kresl_warp.envs.config import ResidualEnvConfig
+    from kresl_warp.envs.prior import load_prior
+    from kresl_warp.envs.residual import ResidualEnv
+    from kresl_warp.train import FAST_PUSH_FORCE
+
+    prior = load_prior(Path(kresl_warp.__file__).parent / "pretrained" / "kernel_base.pt", "cpu")
+    cfg = ResidualEnvConfig(sim=sim, terrain="training_mix", seed=sim.seed)
+    cfg.push.force = FAST_PUSH_FORCE
+    env = ResidualEnv(cfg, prior)
+    gen = torch.Generator().manual_seed(0)
+    obs, rewards, feet = [], [], []
+    for _ in range(steps):
+        o, r, _, _ = env.step(residual_scale * torch.randn(sim.num_envs, 12, generator=gen))
+        obs.append(o["policy"].clone())
+        rewards.append(r.clone())
+        feet.append(float(np.mean(env.world.foot_contact.numpy())))
+    return env, torch.stack(obs), torch.stack(rewards), np.asarray(feet)

@@ -722,3 +722,29 @@ def _copy_state(dst, src):
     for name in ("pos", "quat", "root_tf", "target", "command", "phase", "line", "distance", "reached", "count"):
         wp.copy(getattr(dst, name), getattr(src, name))
     return dst
+
+
+def test_a_command_held_after_the_capture_is_the_one_applied(device):
+    """``set_command`` after the control step was captured: the held command is what the gait sees
+    from the next step on (the step is captured again without the generator), and ``None`` hands the
+    command back to the generator, which moves it from there by at most ``max_delta`` per update."""
+    from kresl_warp.config import SimConfig
+    from kresl_warp.config import gait as gait_params
+    from kresl_warp.pipeline import CommandGait
+    from kresl_warp.sim import World
+
+    world = World(SimConfig(num_envs=2, device=device))
+    cg = CommandGait(world, gait_params("trot"))
+    world.control_hooks.append(cg.launch)
+    for _ in range(3):
+        world.step()
+    held = np.array([[0.3, -0.1, 0.2], [0.0, 0.0, -0.4]], np.float32)
+    cg.set_command(held)
+    for _ in range(25):  # past two 20 Hz updates of the generator
+        world.step()
+        np.testing.assert_array_equal(cg.command.numpy(), held)
+    cg.set_command(None)
+    for _ in range(round(1.0 / (CommandConfig().rate_hz * world.cfg.control_dt))):  # one update at 20 Hz
+        world.step()
+    moved = np.abs(cg.command.numpy() - held)
+    assert 0.0 < moved.max() <= CommandConfig().max_delta + 1e-6

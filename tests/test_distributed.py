@@ -67,6 +67,7 @@ def test_two_cpu_ranks_hold_the_same_weights_after_updates(tmp_path):
     (["--procs", "2", "--gpus", "2"], "pass one of them"),
     (["--procs", "2", "--device", "cuda:0"], "--procs trains on the CPU"),
     (["--buffers", "big"], "--buffers must be one of"),
+    (["--engine", "bullet"], "--engine must be one of"),
 ])
 def test_bad_distributed_options(args, needle, tmp_path):
     from typer.testing import CliRunner

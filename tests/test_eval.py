@@ -263,6 +263,8 @@ def test_residual_env_follows_the_plan():
         (["--terrain", "stairs", "--episode-range", "3:20"], "not within the 16 episodes"),
         (["--terrain", "stairs", "--episode-range", "a"], "FIRST:STOP"),
         (["--terrain", "stairs", "--buffers", "big"], "--buffers must be one of"),
+        (["--terrain", "stairs", "--engine", "bullet"], "--engine must be one of"),
+        (["--terrain", "stairs", "--set", "env.sim.engine=bullet"], "env.sim.engine needs one of"),
     ],
 )
 def test_eval_bad_input(args, needle, tmp_path, monkeypatch):

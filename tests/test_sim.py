@@ -24,9 +24,16 @@ def test_model_matches_published_a1(device):
     assert world.nq_world == 19 and world.nqd_world == 18
 
 
-def test_stand_16_envs_5s(device):
+def _engine(device: str, engine: str) -> str:
+    if engine == "mujoco-c" and device != "cpu":
+        pytest.skip("the MuJoCo C engine runs on the CPU only")
+    return engine
+
+
+@pytest.mark.parametrize("engine", ["mujoco-warp", "mujoco-c"])
+def test_stand_16_envs_5s(device, engine):
     """16 envs hold the nominal pose for 5 s: height within 1 cm of its settled value, drift < 2 cm."""
-    world = World(SimConfig(num_envs=16, device=device))
+    world = World(SimConfig(num_envs=16, device=device, engine=_engine(device, engine)))
     for _ in range(200):  # settle 1 s from the 0.30 m drop
         world.step()
     settled = world.numpy_state()["root_pos"].copy()
@@ -47,10 +54,11 @@ def test_stand_16_envs_5s(device):
     assert world.blowup_count.numpy().sum() == 0
 
 
-def test_push_changes_momentum_by_impulse(device):
+@pytest.mark.parametrize("engine", ["mujoco-warp", "mujoco-c"])
+def test_push_changes_momentum_by_impulse(device, engine):
     """Gravity off: 300 N for 0.3 s changes linear momentum by 90 N s within 5 %, along the push."""
     n = 4
-    world = World(SimConfig(num_envs=n, device=device, gravity=0.0, init_height=1.0))
+    world = World(SimConfig(num_envs=n, device=device, gravity=0.0, init_height=1.0, engine=_engine(device, engine)))
     world.step()
     p0 = _momentum(world)
     ang = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
