@@ -1,4 +1,4 @@
-"""The kernel MLP's cost per control step: torch, Warp one-thread-per-neuron, Warp tiled; one run.
+"""The kernel MLP's cost per control step: torch, Warp one-thread-per-neuron, Warp tiled, host layers; one run.
 
     python benchmarks/mlp_speed.py [--kernel kresl_warp/pretrained/kernel_base.pt] [--rows 16,128,256]
                                    [--device cpu] [--repeats 100]
@@ -9,9 +9,12 @@ For each batch size (rows = envs for kernel-base/ext) it times, side by side in 
   CPU, as a training rank or an evaluation process runs it);
 * ``per-neuron``: the Warp layer before the tiled one, a thread per output neuron
   (``y[i, j] = b[j] + sum_k W[j, k] x[i, k]``), kept here as the baseline;
-* ``tiled``: :class:`kresl_warp.pipeline.WarpMLP` as the pipeline runs it (``kernels/mlp.py``).
+* ``tiled``: :class:`kresl_warp.pipeline.WarpMLP` with the tiled Warp layers (``kernels/mlp.py``;
+  what the pipeline runs on a GPU);
+* ``host``: :class:`kresl_warp.pipeline.WarpMLP` as the pipeline runs it on the CPU, its dense
+  layers torch host calls on the Warp arrays (``host_dense``).
 
-and checks that both Warp paths give torch's feet to 1e-4 m. Prints ms per evaluation.
+and checks that every Warp path gives torch's feet to 1e-4 m. Prints ms per evaluation.
 """
 
 from __future__ import annotations
@@ -94,7 +97,7 @@ def main() -> None:
         raise SystemExit("error: give a kernel-base or kernel-ext checkpoint (rows = envs)")
     sync_t = (lambda: torch.cuda.synchronize()) if tdev.startswith("cuda") else (lambda: None)
     print(f"{model.variant} kernel, {model.depth} x {model.hidden} hidden, device {a.device}; ms per evaluation")
-    print(f"{'rows':>6} {'torch':>9} {'per-neuron':>11} {'tiled':>9}  max |tiled - torch| [m]")
+    print(f"{'rows':>6} {'torch':>9} {'per-neuron':>11} {'tiled':>9} {'host':>9}  max |Warp - torch| [m]")
     rng = np.random.default_rng(0)
     for n in (int(r) for r in a.rows.split(",")):
         feats = np.zeros((n, model.in_dim), np.float32)
@@ -105,17 +108,18 @@ def main() -> None:
         ft = torch.as_tensor(feats, device=tdev)
         args = (ft[:, 0:2], ft[:, 2], ft[:, 3:7], *(ft[:, 7 + k] if model.in_dim > 7 else ft[:, 0] for k in range(2)))
         rows = wp.array(feats, dtype=float, device=a.device)
-        old, new = PerNeuronMLP(model, n, a.device), WarpMLP(model, n, a.device)
+        old, new = PerNeuronMLP(model, n, a.device), WarpMLP(model, n, a.device, host_dense=False)
+        host = WarpMLP(model, n, a.device)
         with torch.no_grad():
             ref = model(*args).cpu().numpy()
             t_torch = timed(lambda: model(*args), a.repeats, sync_t)
         t_old = timed(lambda: old.launch(rows), max(a.repeats // 10, 3), wp.synchronize)
         t_new = timed(lambda: new.launch(rows), a.repeats, wp.synchronize)
-        err_old = float(np.abs(old.y.numpy() - ref).max())
-        err = float(np.abs(new.y.numpy() - ref).max())
-        if max(err, err_old) > 1e-4:
-            raise SystemExit(f"error: a Warp MLP differs from torch by {max(err, err_old):.2e} m at {n} rows")
-        print(f"{n:>6} {t_torch:>9.3f} {t_old:>11.3f} {t_new:>9.3f}  {err:.1e}")
+        t_host = timed(lambda: host.launch(rows), a.repeats, wp.synchronize)
+        err = max(float(np.abs(m.y.numpy() - ref).max()) for m in (old, new, host))
+        if err > 1e-4:
+            raise SystemExit(f"error: a Warp MLP differs from torch by {err:.2e} m at {n} rows")
+        print(f"{n:>6} {t_torch:>9.3f} {t_old:>11.3f} {t_new:>9.3f} {t_host:>9.3f}  {err:.1e}")
 
 
 if __name__ == "__main__":

@@ -37,6 +37,8 @@ kernel, the residual and IK. Who calls which stage when:
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import warp as wp
 
@@ -48,6 +50,7 @@ from kresl_warp.kernels.ik import leg_ik
 from kresl_warp.kernels.lpf import lpf_reset, lpf_update
 from kresl_warp.kernels.mlp import denormalise_kernel, launch_dense, normalise_kernel
 from kresl_warp.kernels.targets import UNBOUNDED, plan_target_kernel, target_kernel
+from kresl_warp.sim import host_call
 
 _VARIANT_CODE = {"base": 0, "ind": 1, "ext": 2}
 
@@ -101,6 +104,7 @@ class CommandGait:
         self.params = cmd_k.command_params(self.command_cfg, control_dt=world.cfg.control_dt)
         self.chase = True
         """Whether the command generator runs (False while a fixed command is held)."""
+        world.graph_keys.append(lambda: self.chase)  # a held command is its own captured step
         if draw_targets:
             self.new_targets(None)
 
@@ -190,9 +194,15 @@ def kernel_features_kernel(
 
 
 class WarpMLP:
-    """A frozen KernelMLP as Warp arrays, evaluated with one launch per layer."""
+    """A frozen KernelMLP as Warp arrays, evaluated with one launch per layer.
 
-    def __init__(self, model, rows: int, device):
+    On Warp's CPU device, which runs a kernel on one thread without vector BLAS, the dense layers
+    are host calls to torch's ``addmm`` on zero-copy views of the same arrays (:func:`kresl_warp.sim.host_call`,
+    inside the captured step like the rest): 5-6x faster than the tiled Warp layer at the batches
+    of training and evaluation (``benchmarks/mlp_speed.py``). ``host_dense=False`` keeps the tiled
+    layer on the CPU too."""
+
+    def __init__(self, model, rows: int, device, host_dense: bool = True):
         import torch
 
         self.device = device
@@ -207,6 +217,22 @@ class WarpMLP:
         self.x = wp.zeros((rows, model.in_dim), dtype=float, device=device)
         self.h = [wp.zeros((rows, w.shape[1]), dtype=float, device=device) for w in self.weights]
         self.y = wp.zeros((rows, model.out_dim), dtype=float, device=device)
+        self.host_dense = bool(host_dense) and wp.get_device(device).is_cpu
+        """Whether the dense layers run as torch host calls (CPU only, see the class doc)."""
+        if self.host_dense:
+            xs = [self.x, *self.h[:-1]]
+            self._torch = [tuple(wp.to_torch(a) for a in (x, w, b, h))
+                           for x, w, b, h in zip(xs, self.weights, self.biases, self.h)]
+            self._host = [functools.partial(self._dense_host, k) for k in range(len(self.weights))]
+
+    def _dense_host(self, k: int) -> None:
+        import torch
+
+        x, w, b, h = self._torch[k]
+        with torch.no_grad():
+            torch.addmm(b, x, w, out=h)
+            if k != len(self._torch) - 1:
+                h.clamp_(min=0.0)
 
     def launch(self, rows_in: wp.array) -> wp.array:
         """Evaluate on raw rows (rows, in_dim); returns the (rows, out_dim) output array [m]."""
@@ -216,7 +242,10 @@ class WarpMLP:
         x = self.x
         last = len(self.weights) - 1
         for k, (w, b) in enumerate(zip(self.weights, self.biases)):
-            launch_dense(x, w, b, k != last, self.h[k])
+            if self.host_dense:
+                host_call(self._host[k])
+            else:
+                launch_dense(x, w, b, k != last, self.h[k])
             x = self.h[k]
         wp.launch(denormalise_kernel, dim=self.y.shape, inputs=[x, self.out_mean, self.out_std], outputs=[self.y],
                   device=d)

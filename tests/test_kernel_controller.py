@@ -53,3 +53,29 @@ def test_warp_mlp_matches_torch(variant, n, hidden, device):
         assert ok.all()
     fk = foot_positions(world.q_target.numpy()).reshape(n, 4, 3)
     np.testing.assert_allclose(fk[ok], feet.reshape(n, 4, 3)[ok], atol=1e-4)
+
+
+@pytest.mark.parametrize("host_dense", [True, False])
+def test_cpu_mlp_layers_match_torch_inside_a_captured_graph(host_dense):
+    """On the CPU the dense layers run as torch host calls (``host_dense``, the default) or as the
+    tiled Warp layers; replayed from a captured graph on changing inputs, both give torch's forward."""
+    import warp as wp
+
+    from kresl_warp.pipeline import WarpMLP
+    from kresl_warp.sim import LaunchGraph
+
+    model = _random_kernel("base", hidden=100, depth=3)
+    n = 40
+    mlp = WarpMLP(model, n, "cpu", host_dense=host_dense)
+    assert mlp.host_dense == host_dense
+    rows = wp.zeros((n, model.in_dim), dtype=float, device="cpu")
+    graph = LaunchGraph(lambda: mlp.launch(rows), "cpu")
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        x = rng.uniform(-0.5, 0.5, (n, model.in_dim)).astype(np.float32)
+        rows.assign(x)
+        graph()
+        t = torch.as_tensor(x)
+        with torch.no_grad():
+            ref = model(t[:, 0:2], t[:, 2], t[:, 3:7], t[:, 0], t[:, 0]).numpy()
+        np.testing.assert_allclose(mlp.y.numpy(), ref, atol=1e-5)
