@@ -15,8 +15,9 @@ MuJoCo it exports to, by dropping spheres on an asymmetric field in ``tests/test
   :meth:`sample` and :meth:`surface_mesh` use the same split, so what we plot and export is what the
   robot touches (checked by probing MuJoCo's contact distance over a twisted cell in
   ``tests/test_terrain_sim.py``).
-- The solid reaches only ~0.1 mm below ``min_z`` in MuJoCo (Newton's default heightfield base), so
-  every heightfield course also gets a ground plane below it as a backstop.
+- The solid reaches ``HFIELD_BASE`` (0.1 m) below ``min_z`` in MuJoCo (Newton's default base is
+  0.1 mm, through which MuJoCo pushed feet down: see ``HFIELD_BASE``); every heightfield course
+  also gets a ground plane at z = 0, the ground beyond the grid.
 """
 
 from __future__ import annotations
@@ -198,9 +199,19 @@ class HeightGrid:
             cfg = builder.default_shape_cfg.copy()
             cfg.gap = 0.0
         hf, pos = self.to_newton()
+        extra = {"mujoco:hfield_base": HFIELD_BASE} if "mujoco:hfield_base" in builder.custom_attributes else None
         return builder.add_shape_heightfield(
-            xform=wp.transform(wp.vec3(*pos), wp.quat_identity()), heightfield=hf, cfg=cfg, label=label
+            xform=wp.transform(wp.vec3(*pos), wp.quat_identity()), heightfield=hf, cfg=cfg, label=label,
+            custom_attributes=extra,
         )
+
+
+HFIELD_BASE = 0.1
+"""Depth of every heightfield's solid below its lowest point in MuJoCo [m] (``mujoco:hfield_base``;
+Newton's default is 0.1 mm). MuJoCo C collides a foot with the prisms' bottom faces too: on a
+0.1 mm base a foot pressed into the soft contact near a heightfield's lowest point was pushed down
+through the bottom face while the ground plane pushed it up, and the A1 was thrown into the air
+where the sinusoid's waves begin (tests/test_mujoco_c.py)."""
 
 
 class HeightfieldTerrain(Terrain):
