@@ -108,7 +108,6 @@ class MuJoCoCEngine:
         import mujoco
         from mujoco import rollout
 
-        self._mujoco = mujoco
         m = self.mj_model = solver.mj_model
         m.opt.timestep = float(dt)
         self.dt = float(dt)
@@ -169,6 +168,3 @@ class MuJoCoCEngine:
         self._qpos[:] = out[:, self._qpos_cols]
         self._qvel[:] = qvel_out
         self._contacts[:] = self._sensors[:, 0]
-
-    def close(self) -> None:
-        self._rollout.close()
