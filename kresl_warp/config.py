@@ -214,6 +214,11 @@ class SimConfig:
     MuJoCo's C library over all envs on ``threads`` threads (CPU only; :mod:`kresl_warp.mujoco_c`)."""
     threads: int = field(default=0, metadata={"ge": 0})
     """Threads of the ``mujoco-c`` engine; 0: the cores this process may use, divided by the ranks."""
+    c_collision: str = field(default="libccd", metadata={"choices": ("libccd", "native")})
+    """Convex collision of the ``mujoco-c`` engine: ``libccd`` (MuJoCo's legacy MPR, ``mjDSBL_NATIVECCD``;
+    like MuJoCo-Warp it lifts a foot sunk into a heightfield out through the surface) or ``native``
+    (MuJoCo C's default GJK/EPA, whose nearest way out of a heightfield prism can be its side wall:
+    the MPC falls on the sinusoid; docs/cpu_training.md)."""
     seed: int = field(default=0, metadata=SEED)
 
     @property

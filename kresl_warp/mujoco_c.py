@@ -31,11 +31,12 @@ Not covered: MuJoCo-Warp's buffer observables (rows and contact slots: C sizes t
 goes, so there is nothing to overflow; ``World.buffers`` is ``None``), CUDA (MuJoCo C runs on the
 host; a CUDA World refuses this engine).
 
-Known difference: C collides a foot with every prism of a heightfield as its own convex solid, so a
-foot pressed 1-2 cm into the soft contact on a slope is held by the walls between neighbouring
-prisms, where MuJoCo-Warp keeps the top faces. The MPC and the kernel, which load their feet hard,
-are tripped on the sinusoid's waves; on the training mix's bumps the two engines agree
-(docs/cpu_training.md, "The MuJoCo C engine").
+Convex collision (``SimConfig.c_collision``): C collides a foot with every prism of a heightfield as
+its own convex solid. With C's default GJK/EPA (``native``) a foot pressed 1-2 cm into the soft
+contact on a slope is held by the walls between neighbouring prisms, where MuJoCo-Warp lifts it out
+through the surface, and the MPC and the kernel are tripped on the sinusoid's waves. MuJoCo's legacy
+libccd MPR (``libccd``, the default here) pushes it out along the line between the centres, through
+the top, as MuJoCo-Warp does (docs/cpu_training.md, "The MuJoCo C engine").
 
 Tests: tests/test_mujoco_c.py (standing, walking under the kernel and falling against MuJoCo-Warp).
 """
@@ -104,12 +105,16 @@ class MuJoCoCEngine:
     ``step()`` is the host call that replaces ``solver._mujoco_warp_step``; ``contacts`` is a Warp
     array (num_envs, len(SENSOR_GEOMS), 2) of the last step's sensor values (see the module doc)."""
 
-    def __init__(self, solver, num_envs: int, dt: float, threads: int):
+    def __init__(self, solver, num_envs: int, dt: float, threads: int, collision: str = "libccd"):
         import mujoco
         from mujoco import rollout
 
         m = self.mj_model = solver.mj_model
         m.opt.timestep = float(dt)
+        if collision not in ("libccd", "native"):
+            raise ValueError(f"collision must be libccd or native, got {collision!r}")
+        if collision == "libccd":  # C's own model only: MuJoCo-Warp's was built from it already
+            m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_NATIVECCD)
         self.dt = float(dt)
         self.num_envs = n = int(num_envs)
         self.threads = int(threads)

@@ -307,7 +307,8 @@ class World:
             if not self.device.is_cpu:
                 raise ValueError(f"engine mujoco-c runs on the CPU only, not on {self.device}")
             self.solver = mujoco_c.solver_class()(model, **solver_kw)
-            self.engine = mujoco_c.MuJoCoCEngine(self.solver, n, self.dt, cfg.threads or mujoco_c.default_threads())
+            self.engine = mujoco_c.MuJoCoCEngine(self.solver, n, self.dt, cfg.threads or mujoco_c.default_threads(),
+                                                 cfg.c_collision)
             self.solver._mujoco_warp_step = lambda: host_call(self.engine.step)
         else:
             self.solver = newton.solvers.SolverMuJoCo(model, **solver_kw)

@@ -73,7 +73,8 @@ def _training_mix_world(engine: str, n: int, seed: int = 0) -> World:
 
 def test_standing_on_bumps_matches_mujoco_warp():
     """Dropped from 0.30 m onto bumps and Perlin tiles, 2 s under PD: the trunks of the two engines
-    end within 1 cm of each other (height within 3 mm), with the same feet down and no body contact."""
+    end within 2 cm of each other (a drop onto a bump's edge can settle a centimetre apart; most envs
+    agree to 5 mm), height within 3 mm, with the same feet down and no body contact."""
     ends = {}
     for engine in ("mujoco-warp", "mujoco-c"):
         world = _training_mix_world(engine, 8)
@@ -83,7 +84,8 @@ def test_standing_on_bumps_matches_mujoco_warp():
                         int(world.blowup_count.numpy().sum()))
     (pw, fw, bw, nw), (pc, fc, bc, nc) = ends.values()
     assert nw == nc == 0
-    assert np.linalg.norm(pc[:, :2] - pw[:, :2], axis=1).max() < 0.01
+    apart = np.linalg.norm(pc[:, :2] - pw[:, :2], axis=1)
+    assert apart.max() < 0.02 and np.median(apart) < 0.005, apart
     assert np.abs(pc[:, 2] - pw[:, 2]).max() < 3e-3
     np.testing.assert_array_equal(fc, fw)
     assert not bw.any() and not bc.any()
@@ -183,10 +185,11 @@ def test_the_engine_is_refused_off_the_cpu_and_when_unknown():
 
 
 def test_the_mpc_walks_onto_the_sinusoid_without_a_launch():
-    """The MPC expert from the sinusoid's first start onto its first wave (6 s): in both engines the
-    trunk stays below 0.36 m and the robot walks on without falling. With Newton's 0.1 mm heightfield
-    base (``HFIELD_BASE``) MuJoCo C threw it to 0.44 m where the wave begins: a swing foot sinking
-    below the thin solid there was pushed down and sideways by its prisms' walls."""
+    """The MPC expert from the sinusoid's first start onto its first wave (7.5 s): in both engines the
+    trunk stays below 0.33 m above the ground, the robot walks on without falling, and the two end
+    within 5 cm of each other. With Newton's 0.1 mm heightfield base (``HFIELD_BASE``) MuJoCo C threw it to 0.44 m where
+    the wave begins (a foot sinking below the thin solid was pushed down); with C's native GJK/EPA
+    collision (``SimConfig.c_collision="native"``) the prisms' walls tripped it 6.3 s in."""
     from kresl_warp.envs.config import ResidualEnvConfig
     from kresl_warp.evaluation.protocol import protocol_plan
     from kresl_warp.evaluation.runners import make_runner
@@ -195,6 +198,7 @@ def test_the_mpc_walks_onto_the_sinusoid_without_a_launch():
     terrain = make_terrain("sinusoidal", {})
     plan = protocol_plan(terrain, 16, 0).subset(0, 1)
     wave = terrain.grid.bounds()[0]
+    ends = []
     for engine in ("mujoco-warp", "mujoco-c"):
         env_cfg = ResidualEnvConfig()
         env_cfg.sim.engine = engine
@@ -203,11 +207,14 @@ def test_the_mpc_walks_onto_the_sinusoid_without_a_launch():
                              workers=0, episode_s=60.0, env_cfg=env_cfg)
         peak = 0.0
         try:
-            for _ in range(1200):
+            for _ in range(1500):
                 runner.step()
-                peak = max(peak, float(runner.world.numpy_state()["root_pos"][0, 2]))
+                p = runner.world.numpy_state()["root_pos"][0]
+                peak = max(peak, float(p[2] - terrain.height_at(p[None, :2])[0]))  # above the ground
             assert not runner.fall.numpy().any()
-            assert peak < 0.36, (engine, peak)
-            assert runner.world.numpy_state()["root_pos"][0, 0] > wave + 0.25, engine  # on the wave
+            assert peak < 0.33, (engine, peak)
+            ends.append(runner.world.numpy_state()["root_pos"][0, :2].copy())
+            assert ends[-1][0] > wave + 0.25, engine  # on the wave
         finally:
             runner.close()
+    assert np.linalg.norm(ends[1] - ends[0]) < 0.05, ends
