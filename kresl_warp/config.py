@@ -24,6 +24,11 @@ LEG_NAMES = ("FR", "FL", "RR", "RL")
 JOINT_NAMES = tuple(f"{leg}_{part}_joint" for leg in LEG_NAMES for part in ("hip", "thigh", "calf"))
 """The 12 actuated joints in model order."""
 
+CONTACT_GEOMS = tuple(f"{leg}_foot_geom" for leg in LEG_NAMES) + (
+    "trunk_box", *(f"{leg}_thigh_geom" for leg in LEG_NAMES))
+"""The A1's geoms (a1.xml) whose contacts the World reports: the four feet in leg order (foot
+contacts), then the trunk and thighs (body contacts, the fall test)."""
+
 SEED = {"ge": 0, "le": SEED_MAX}
 """Field metadata of a seed (:mod:`kresl_warp.overrides` checks it): the one seed rule of
 :func:`kresl_warp.checks.seed`, [0, 2**32 - 1]."""

@@ -48,12 +48,7 @@ import os
 import numpy as np
 import warp as wp
 
-from kresl_warp.config import LEG_NAMES
-
-SENSOR_GEOMS = tuple(f"{leg}_foot_geom" for leg in LEG_NAMES) + (
-    "trunk_box", *(f"{leg}_thigh_geom" for leg in LEG_NAMES))
-"""The geoms watched by one contact sensor each, in this order: the four feet (roles 0-3, as
-:data:`kresl_warp.config.LEG_NAMES`), then the fall-test geoms (role 4)."""
+from kresl_warp.config import CONTACT_GEOMS as SENSOR_GEOMS  # one contact sensor each, in this order
 
 SENSOR_WIDTH = 2
 """Values per contact sensor: the number of matching contacts (0 or 1: the nearest is kept) and

@@ -20,7 +20,7 @@ import numpy as np
 import warp as wp
 
 from kresl_warp import mujoco_c
-from kresl_warp.config import ENGINES, NUM_JOINTS, PDConfig, PushConfig, SimConfig, STAND_Q, LEG_NAMES
+from kresl_warp.config import CONTACT_GEOMS, ENGINES, NUM_JOINTS, PDConfig, PushConfig, SimConfig, STAND_Q
 from kresl_warp.kernels.pd import pd_kernel
 from kresl_warp.kernels.push import PushState, apply_push_kernel, push_schedule_kernel, start_push_kernel
 from kresl_warp.kernels.state import JointState, PDTargets, RobotView, StartPose, TrunkState, make_struct
@@ -370,12 +370,9 @@ class World:
             if s < 0:
                 continue
             name = slabels[s].rsplit("/", 1)[-1]
-            for k, leg in enumerate(LEG_NAMES):
-                if name == f"{leg}_foot_geom":
-                    roles[g] = k
-            if name == "trunk_box" or name.endswith("_thigh_geom"):
-                roles[g] = _ROLE_BODY
-        if (roles >= 0).sum() != 4 + 5:
+            if name in CONTACT_GEOMS:  # feet 0..3 in leg order, then the fall-test geoms
+                roles[g] = min(CONTACT_GEOMS.index(name), _ROLE_BODY)
+        if (roles >= 0).sum() != len(CONTACT_GEOMS):
             raise RuntimeError("could not find the A1's foot and body geoms in the MuJoCo model")
         self.geom_role = wp.array(roles, dtype=wp.int32, device=self.device)
 
