@@ -25,9 +25,9 @@ Presets (``--preset``):
   empirical observation normalisation, initial std 0.2 and the actor's last layer scaled by 0.01
   (the first policy is the kernel itself plus 1 cm of exploration noise), random initial episode
   lengths; and, for what the courses test, a discount for 200 Hz (gamma 0.998, a 2.5 s horizon),
-  an action-std floor of 0.05, half the targets drawn as U-turns behind the robot, pushes up
-  to the sweep's 900 N, and a quarter of the training tiles holding seesaw-like ramps
-  (``FAST_PUSH_FORCE``, ``FAST_UTURN_PROB``, ``FAST_RAMPS_FRACTION``; docs/deviations.md).
+  an action-std floor of 0.05 and half the targets drawn as U-turns behind the robot; the
+  SPEC's pushes and training mix (``FAST_PUSH_FORCE``, ``FAST_UTURN_PROB``, ``FAST_RAMPS_FRACTION``;
+  docs/deviations.md).
 
 A run directory holds ``train.json`` (the whole resolved configuration, readable with
 :func:`load_train_config`; ``kresl train --config train.json`` repeats the run, and ``--set
@@ -359,7 +359,9 @@ class Trainer:
                 self._write_config()
                 writer = SummaryWriter(log_dir=str(self.out / "tb"),
                                        purge_step=self.iteration if self.resume else None)
-                if self.cfg.random_episode_start and not self.resume and self.iteration == 0:
+                # every session starts all envs afresh (env state is not checkpointed): spread
+                # their episodes on a resume too, or they all time out together
+                if self.cfg.random_episode_start:
                     self.env.episode_length_buf = torch.randint_like(
                         self.env.episode_length_buf, high=int(self.env.max_episode_length))
                 obs = self.env.get_observations()

@@ -211,6 +211,15 @@ def test_train_interrupt_resume_export(tmp_path, kernel_file):
         assert (out / name).stat().st_size > 0, name
     assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
 
+    # a resume resets every env: their episodes start spread over the episode length again, or
+    # all would time out together (synchronised, the lengths after one 16-step rollout differ by <= 16)
+    spread = []
+    cfg4 = load_train_config(out / "train.json")
+    cfg4.total_steps = 4 * 128
+    Trainer(cfg4, out, NominalPrior(), resume=True, on_iteration=lambda t, row: spread.append(
+        int(t.env.episode_length_buf.max() - t.env.episode_length_buf.min()))).run()
+    assert spread and spread[0] > 100, spread
+
     # the exports give the torch policy's actions
     policy = load_policy(out)
     obs = torch.randn(6, 54)

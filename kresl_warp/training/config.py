@@ -17,17 +17,21 @@ from kresl_warp.errors import BadInput
 
 PRESETS = ("paper", "fast")
 """Names accepted by ``--preset``."""
-FAST_PUSH_FORCE = (100.0, 900.0)
-"""The fast preset's training pushes [N]: up to the push sweep's largest force (the SPEC trains at
-100..350 N and the sweep tests 250..900 N)."""
+FAST_PUSH_FORCE = (100.0, 350.0)
+"""The fast preset's training pushes [N]: the SPEC's 100..350 N (the sweep tests 250..900 N). The
+shipped agent trained on them from scratch recovers from more of the sweep than agents fine-tuned on
+up to 900 N, which lost the seesaw (docs/results.md, "Residual agent"); ``--set env.push.force=100,900``
+(with ``train.push_curriculum.enabled=true``) trains on the sweep's range."""
 FAST_PUSH_STRIDE = 5
 """The fast preset's pushes act once per control step (``--push-stride 5``, as the sweep is run):
 a 900 N push then carries the impulse of 180 N acting throughout, not 900 N x 0.3 s = 270 N s."""
 FAST_UTURN_PROB = 0.5
 """The fast preset's share of U-turn targets (every course target after the first is one)."""
-FAST_RAMPS_FRACTION = 0.25
+FAST_RAMPS_FRACTION = 0.0
 """The fast preset's share of ramps tiles in the training mix (planks with a lip at the foot of an
-incline, as on the seesaw; the paper's mix has none)."""
+incline, as on the seesaw): none, the paper's mix. Every run with ramps tiles (0.25) lost the seesaw
+against the same recipe without them (docs/results.md, "Residual agent"); ``--set
+ramps_fraction=0.25`` puts them back."""
 
 RUN_KIND = "kresl-train"
 """Marker in ``train.json`` that identifies a training run directory."""
@@ -141,7 +145,8 @@ class TrainConfig:
     """Stop (checkpoint, export, curve as at the end) once training has run this long, wall
     clock over all sessions of the run; ``None``: only ``total_steps`` ends it."""
     random_episode_start: bool = True
-    """Start the first episodes at random lengths so time-outs do not come all at once."""
+    """Start the first episodes of each session (the run's start and every ``--resume``, which
+    resets all envs) at random lengths, so time-outs do not come all at once."""
     best_window: int = field(default=50, metadata={"ge": 0})
     """Iterations whose finished episodes make the success window that picks ``best_policy.pt``
     (the actor at the best window so far); 0: no best policy."""
@@ -225,7 +230,7 @@ def preset_config(
     env.push.force = FAST_PUSH_FORCE
     env.push.substep_stride = FAST_PUSH_STRIDE
     env.target_uturn_prob = FAST_UTURN_PROB
-    if terrain == "training_mix":
+    if terrain == "training_mix" and FAST_RAMPS_FRACTION:
         env.terrain_overrides = {"ramps_fraction": str(FAST_RAMPS_FRACTION)}
     return TrainConfig(preset=preset, total_steps=total_steps, seed=seed, ppo=PPOConfig(), env=env)
 
