@@ -72,3 +72,54 @@ def test_kernel_ext_follows_height_commands():
     assert not any(res["ride_height"]["fell"]) and not any(res["step_height"]["fell"])
     assert np.all(np.diff(h) > 0), h
     assert np.all(np.diff(apex) > 0), apex
+
+
+def test_shipped_agent_has_provenance():
+    """agent.json says the command, commit and training of the shipped agent and what it scored."""
+    from kresl_warp.pretrained import agent_path
+    from kresl_warp.train import load_policy
+
+    load_policy(agent_path())
+    info = json.loads(agent_path().with_suffix(".json").read_text())
+    assert info["command"].startswith("kresl train") and info["commit"]
+    assert info["env_steps"] > 1_000_000 and info["kernel"].endswith("kernel_base.pt")
+    courses = info["evaluations"][0]["courses"]
+    assert {"tabletop", "seesaw", "sinusoidal", "stairs"} <= set(courses)
+
+
+def test_ship_agent_summarises_the_run(tmp_path):
+    """ship_agent copies the policy and writes its run's numbers up to the policy's iteration: the
+    training success episode-weighted (worked out by hand below), the eval's success per course."""
+    import torch
+
+    from kresl_warp.config import to_dict
+    from kresl_warp.pretrained import ship_agent
+    from kresl_warp.train import BEST_POLICY, POLICY_KIND, build_actor, load_policy, preset_config, rsl_rl_config
+
+    cfg = preset_config("fast", num_envs=8)
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "train.json").write_text(json.dumps({"train": to_dict(cfg), "rsl_rl": rsl_rl_config(cfg)}))
+    cols = "iteration,env_steps,wall_s,episodes,success_rate,fall_rate,targets_per_episode,env_steps_per_s,total_steps_per_s"
+    rows = ["1,100,1.0,1,1.0,0.0,5,1000,500", "2,200,2.0,3,0.0,1.0,1,3000,1500", "3,300,3.0,0,nan,nan,nan,9,9"]
+    (run / "metrics.csv").write_text("\n".join([cols, *rows]) + "\n")
+    actor = build_actor(rsl_rl_config(cfg), 54, 12)
+    torch.save({"format": POLICY_KIND, "rsl_rl_cfg": rsl_rl_config(cfg), "meta": {"iteration": 2},
+                "actor_state_dict": actor.state_dict()}, run / BEST_POLICY)
+    ev = tmp_path / "eval.json"
+    ev.write_text(json.dumps({
+        "meta": {"command": "kresl eval --terrain seesaw", "device": "cpu"},
+        "terrains": [{"terrain": "seesaw", "controllers": {"kernel+agent": {"summary": {
+            "episodes": 16, "success": [0.5625, 0.5], "targets": [3.5, 1.8], "fall": [0.0625, 0.2]}}}}]}))
+    dst = ship_agent(run / BEST_POLICY, run, "kresl train (test)", "cpu", [ev], dst=tmp_path / "agent.pt",
+                     stopped_by="test")
+    load_policy(dst)
+    info = json.loads(dst.with_suffix(".json").read_text())
+    assert info["iterations"] == 2 and info["env_steps"] == 200 and info["train_wall_s"] == 2.0  # row 3 is later
+    # by hand: 1 episode at 1.0 and 3 at 0.0 -> 0.25; falls 0.75; targets (5 + 3) / 4 = 2
+    assert info["training_success_last_100_iterations"] == {
+        "episodes": 4, "success_rate": 0.25, "fall_rate": 0.75, "targets_per_episode": 2.0}
+    assert info["throughput"]["env_steps_per_s"] == 2000 and info["throughput"]["sim_and_ppo_env_steps_per_s"] == 1000
+    assert info["evaluations"][0]["courses"]["seesaw"]["kernel+agent"] == {
+        "episodes": 16, "success": 0.5625, "targets": 3.5, "fall": 0.0625}
+    assert info["pushes"]["force"] == list(cfg.env.push.force) and info["stopped_by"] == "test"

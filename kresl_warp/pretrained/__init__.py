@@ -51,3 +51,88 @@ def ship_kernel(fit_dir: str | Path, variant: str, command: str, init: dict | No
         info["init"] = init
     atomic_write_text(dst.with_suffix(".json"), json.dumps(info, indent=2) + "\n")
     return dst
+
+
+def _training_summary(metrics_csv: Path, upto_iteration: int | None) -> dict:
+    """Env steps, wall time, throughput and training success of a ``kresl train`` run's
+    ``metrics.csv``, up to the iteration the shipped policy was taken at."""
+    import csv
+    import math
+
+    rows = [r for r in csv.DictReader(metrics_csv.open())
+            if upto_iteration is None or int(r["iteration"]) <= upto_iteration]
+    if not rows:
+        raise ValueError(f"{metrics_csv} has no iterations up to {upto_iteration}")
+
+    def num(r, k):
+        v = float(r.get(k) or "nan")
+        return v if math.isfinite(v) else 0.0
+
+    def window(rs):
+        eps = sum(num(r, "episodes") for r in rs)
+        if eps == 0:
+            return {"episodes": 0}
+        mean = lambda k: round(sum(num(r, k) * num(r, "episodes") for r in rs) / eps, 3)  # noqa: E731
+        return {"episodes": int(eps), "success_rate": mean("success_rate"), "fall_rate": mean("fall_rate"),
+                "targets_per_episode": mean("targets_per_episode")}
+
+    last = rows[-100:]
+    return {"env_steps": int(float(rows[-1]["env_steps"])), "iterations": int(rows[-1]["iteration"]),
+            "train_wall_s": round(float(rows[-1]["wall_s"]), 1),
+            "throughput": {"sim_and_ppo_env_steps_per_s": round(sum(num(r, "total_steps_per_s") for r in last) / len(last)),
+                           "env_steps_per_s": round(sum(num(r, "env_steps_per_s") for r in last) / len(last)),
+                           "over": f"last {len(last)} iterations"},
+            "training_success_last_100_iterations": window(last)}
+
+
+def _evaluation_summary(eval_json: Path) -> dict:
+    """Success per course and the push row of a ``kresl eval`` run's ``eval.json``."""
+    ev = json.loads(eval_json.read_text())
+    out = {"command": ev["meta"]["command"], "device": ev["meta"]["device"], "courses": {}}
+    for t in ev.get("terrains", []):
+        for ctrl, res in t.get("controllers", {}).items():
+            s = res["summary"]  # each metric as [mean, std] over the episodes
+            out["courses"].setdefault(t["terrain"], {})[ctrl] = {
+                "episodes": s["episodes"], **{k: round(s[k][0], 4) for k in ("success", "targets", "fall")}}
+    if ev.get("push_sweep"):
+        sw = ev["push_sweep"]
+        out["push_sweep"] = {"forces": sw["forces"],
+                             **{c: v["success"] for c, v in sw["controllers"].items()}}
+    return out
+
+
+def _in_repo(path: str) -> str:
+    """A shipped file's path as the repository names it (runs record the absolute path of the
+    checkout they ran in)."""
+    mark = "kresl_warp/pretrained/"
+    return mark + path.split(mark, 1)[1] if mark in path else path
+
+
+def ship_agent(policy: str | Path, run_dir: str | Path, command: str, device: str,
+               evaluations: list[str | Path] = (), dst: str | Path | None = None, **notes) -> Path:
+    """Copy a slim policy file (``train.save_policy``, or a run's ``best_policy.pt``) here as
+    agent.pt, with agent.json beside it: the training command and config of ``run_dir``, the commit,
+    env steps, throughput and training success from its ``metrics.csv`` up to the policy's iteration,
+    and the success per course and push row of each ``kresl eval`` ``eval.json`` in ``evaluations``.
+    ``dst``: where to write instead of the shipped agent.pt; ``notes``: further fields (e.g.
+    ``stopped_by``) written as given. Returns the policy's path."""
+    import torch
+
+    policy, run_dir = Path(policy), Path(run_dir)
+    meta = torch.load(policy, map_location="cpu", weights_only=True).get("meta") or {}
+    cfg = json.loads((run_dir / "train.json").read_text())["train"]
+    env = cfg["env"]
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                            cwd=HERE).stdout.strip()
+    info = {"what": "residual PPO policy (actor only, kresl-policy format; load with kresl_warp.train.load_policy)",
+            "command": command, "commit": commit, "device": device,
+            "policy": {"file": policy.name, **meta},
+            "kernel": _in_repo(cfg["kernel"]), "preset": cfg["preset"], "seed": cfg["seed"],
+            "terrain": env["terrain"], "terrain_overrides": env.get("terrain_overrides", {}),
+            "pushes": env["push"], "gamma": cfg["ppo"].get("gamma"),
+            **_training_summary(run_dir / "metrics.csv", meta.get("iteration")),
+            "evaluations": [_evaluation_summary(Path(e)) for e in evaluations], **notes}
+    dst = Path(dst) if dst is not None else agent_path()
+    atomic_write_via(dst, lambda tmp: shutil.copyfile(policy, tmp))
+    atomic_write_text(dst.with_suffix(".json"), json.dumps(info, indent=2) + "\n")
+    return dst
