@@ -34,6 +34,11 @@ OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
 python3 -m pip install -q --no-deps --no-build-isolation --no-index --upgrade --target /tmp/site . >/dev/null 2>&1 \
   || python3 -m pip install -q --no-deps --no-build-isolation --no-index --upgrade --target /tmp/site .
 kresl() { python3 -m kresl_warp.cli.app "$@"; }
+# the actor of every checkpoints/iter_*.pt of run DIR as a slim policy file in DIR/policies (to pick
+# among a run's policies on the courses afterwards; 0.2 MB each against 0.9 MB for a checkpoint)
+slim_checkpoints() {
+  python3 -c "import glob, os, sys; from kresl_warp.train import save_policy; d = sys.argv[1]; os.makedirs(d + '/policies', exist_ok=True); [save_policy(p, d + '/policies/' + os.path.basename(p)) for p in sorted(glob.glob(d + '/checkpoints/iter_*.pt'))]" "$1"
+}
 log() { echo "== $* ($(date +%T))"; }
 for stage in "$@"; do
   case $stage in
@@ -98,9 +103,10 @@ for stage in "$@"; do
         | tee "$OUT/train4k.txt"
       tail -n 15 /tmp/train4k.log > "$OUT/train4k_tail.txt"
       python3 -c "from kresl_warp.train import save_policy; save_policy('/tmp/train4k', '/tmp/train4k/agent.pt')"
+      slim_checkpoints /tmp/train4k
       # checkpoint.pt too, so that a later call (a fresh machine) can --resume it
       tar czf "$OUT/train4k.tgz" -C /tmp/train4k agent.pt checkpoint.pt metrics.csv learning_curve.png train.json command.txt \
-        policy.onnx $(cd /tmp/train4k && ls best_policy.pt 2>/dev/null)
+        policy.onnx policies $(cd /tmp/train4k && ls best_policy.pt 2>/dev/null)
       tail -n 3 /tmp/collect_none.log /tmp/collect_ext.log 2>/dev/null ;;
     trainpair)
       # two fast-preset runs side by side on one GPU (at 4096 envs neither fills it): /tmp/train4k as the
@@ -112,8 +118,9 @@ for stage in "$@"; do
           --push-stride ${PUSH_STRIDE:-5} --out $1 $3 > $1.log 2>&1
         grep -E "^it|preset|done" $1.log | awk 'NR%10==1' | tail -30 > "$OUT/$(basename $1).txt"
         python3 -c "from kresl_warp.train import save_policy; save_policy('$1', '$1/agent.pt')"
+        slim_checkpoints $1
         tar czf "$OUT/$(basename $1).tgz" -C $1 agent.pt checkpoint.pt metrics.csv learning_curve.png train.json command.txt \
-          policy.onnx $(cd $1 2>/dev/null && ls best_policy.pt 2>/dev/null)
+          policy.onnx policies $(cd $1 2>/dev/null && ls best_policy.pt 2>/dev/null)
       }
       pair /tmp/train4k 0 "${TRAIN_A_ARGS:-}" & pair /tmp/train4k_b ${TRAIN_B_SEED:-1} "${TRAIN_B_ARGS:-}" & wait
       tail -n 4 /tmp/train4k.log /tmp/train4k_b.log ;;
