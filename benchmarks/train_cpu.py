@@ -53,6 +53,9 @@ CONFIGS = {
     "procs2": ["--buffers", "cpu", "--procs", "2"],
     "c": ["--buffers", "cpu", "--engine", "mujoco-c"],
     "c-procs2": ["--buffers", "cpu", "--engine", "mujoco-c", "--procs", "2"],
+    # C's native GJK/EPA instead of the default libccd (faster, wrong on the sinusoid: docs/cpu_training.md)
+    "c-native": ["--buffers", "cpu", "--engine", "mujoco-c", "--set", "env.sim.c_collision=native"],
+    "c-procs2-native": ["--buffers", "cpu", "--engine", "mujoco-c", "--procs", "2", "--set", "env.sim.c_collision=native"],
     "main": [],
 }
 
