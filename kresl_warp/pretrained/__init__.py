@@ -56,11 +56,11 @@ def ship_kernel(fit_dir: str | Path, variant: str, command: str, init: dict | No
 def _training_summary(metrics_csv: Path, upto_iteration: int | None) -> dict:
     """Env steps, wall time, throughput and training success of a ``kresl train`` run's
     ``metrics.csv``, up to the iteration the shipped policy was taken at."""
-    import csv
     import math
 
-    rows = [r for r in csv.DictReader(metrics_csv.open())
-            if upto_iteration is None or int(r["iteration"]) <= upto_iteration]
+    from kresl_warp.training.plots import _read_metrics
+
+    rows = [r for r in _read_metrics(metrics_csv) if upto_iteration is None or int(r["iteration"]) <= upto_iteration]
     if not rows:
         raise ValueError(f"{metrics_csv} has no iterations up to {upto_iteration}")
 
@@ -72,9 +72,8 @@ def _training_summary(metrics_csv: Path, upto_iteration: int | None) -> dict:
         eps = sum(num(r, "episodes") for r in rs)
         if eps == 0:
             return {"episodes": 0}
-        mean = lambda k: round(sum(num(r, k) * num(r, "episodes") for r in rs) / eps, 3)  # noqa: E731
-        return {"episodes": int(eps), "success_rate": mean("success_rate"), "fall_rate": mean("fall_rate"),
-                "targets_per_episode": mean("targets_per_episode")}
+        return {"episodes": int(eps), **{k: round(sum(num(r, k) * num(r, "episodes") for r in rs) / eps, 3)
+                                        for k in ("success_rate", "fall_rate", "targets_per_episode")}}
 
     last = rows[-100:]
     return {"env_steps": int(float(rows[-1]["env_steps"])), "iterations": int(rows[-1]["iteration"]),
