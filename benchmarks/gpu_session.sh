@@ -12,6 +12,8 @@
 #   train               `kresl train --preset fast` at 4096 envs for TRAIN_MINUTES (default 3); TRAIN_INIT=POLICY starts
 #                       the actor from a policy file (e.g. kresl_warp/pretrained/agent.pt) instead of from scratch
 #   trainpair           two `train` runs side by side: /tmp/train4k and /tmp/train4k_b (TRAIN_B_ARGS, TRAIN_B_SEED)
+#                       TRAIN_BG=1: in the background, so that a following stage (e.g. eval) shares the machine
+#   waitbg              waits for a TRAIN_BG=1 stage of an earlier call and collects its files (bg_*)
 #   trainpaper          `kresl train --preset paper` for TRAIN_MINUTES at PAPER_ENVS (default 2048), for the
 #                       learning-curve comparison with the fast preset
 #   train2gpu           (2-GPU machine) `kresl train --gpus 2` and a 1-GPU run at the same per-GPU env
@@ -122,8 +124,23 @@ for stage in "$@"; do
         tar czf "$OUT/$(basename $1).tgz" -C $1 agent.pt checkpoint.pt metrics.csv learning_curve.png train.json command.txt \
           policy.onnx policies $(cd $1 2>/dev/null && ls best_policy.pt 2>/dev/null)
       }
-      pair /tmp/train4k 0 "${TRAIN_A_ARGS:-}" & pair /tmp/train4k_b ${TRAIN_B_SEED:-1} "${TRAIN_B_ARGS:-}" & wait
-      tail -n 4 /tmp/train4k.log /tmp/train4k_b.log ;;
+      if [ "${TRAIN_BG:-0}" = 1 ]; then
+        # in the background, past this call: its files go to /tmp/bgout, `waitbg` (a later call) collects them
+        mkdir -p /tmp/bgout
+        ( OUT=/tmp/bgout; pair /tmp/train4k 0 "${TRAIN_A_ARGS:-}" & pair /tmp/train4k_b ${TRAIN_B_SEED:-1} "${TRAIN_B_ARGS:-}" & wait ) \
+          > /tmp/bgout.log 2>&1 < /dev/null &
+        echo $! > /tmp/bg.pid; disown; sleep 20
+      else
+        pair /tmp/train4k 0 "${TRAIN_A_ARGS:-}" & pair /tmp/train4k_b ${TRAIN_B_SEED:-1} "${TRAIN_B_ARGS:-}" & wait
+        tail -n 4 /tmp/train4k.log /tmp/train4k_b.log
+      fi ;;
+    waitbg)
+      # waits for the background stage started by TRAIN_BG=1 (by its pid: a `pgrep -f` for the stage's
+      # name would also match the device call's own command line and wait forever), then collects its files
+      log waitbg
+      while [ -f /tmp/bg.pid ] && kill -0 "$(cat /tmp/bg.pid)" 2>/dev/null; do sleep 5; done
+      for f in /tmp/bgout/*; do [ -e "$f" ] && cp "$f" "$OUT/bg_$(basename "$f")"; done
+      tail -n 2 /tmp/train4k.log /tmp/train4k_b.log 2>/dev/null ;;
     trainpaper)
       log trainpaper
       # PAPER_BG=1: in the background, beside a following `train` stage on the same GPU
