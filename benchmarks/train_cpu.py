@@ -18,7 +18,10 @@ Configurations (``--configs``, comma separated):
 * ``buffers``: buffers sized for the CPU (``--buffers cpu``, the new CPU default), one process;
 * ``procs2``: sized buffers and two gloo ranks (``--procs 2``, ``--envs`` split between them);
 * ``c``: the MuJoCo C engine (``--engine mujoco-c``), one process, its rollout on every core;
-* ``c-procs2``: the MuJoCo C engine in two ranks, one thread each.
+* ``c-procs2``: the MuJoCo C engine in two ranks, one thread each;
+* ``c-libccd``, ``c-procs2-libccd``, ``c-native``, ``c-procs2-native``: the same with C's convex
+  collision set (``env.sim.c_collision``); ``c`` and ``c-procs2`` use training's default, native
+  on the training mix since 2026-12-24 (libccd before: ``kresl_warp.training.config.TRAIN_C_COLLISION``).
 
 It prints one line per run, then the medians and each one's ratio to ``old``, plus the load
 average before and after; with ``--curves`` also the per-iteration learning numbers of the
@@ -53,9 +56,12 @@ CONFIGS = {
     "procs2": ["--buffers", "cpu", "--procs", "2"],
     "c": ["--buffers", "cpu", "--engine", "mujoco-c"],
     "c-procs2": ["--buffers", "cpu", "--engine", "mujoco-c", "--procs", "2"],
-    # C's native GJK/EPA instead of the default libccd (faster, wrong on the sinusoid: docs/cpu_training.md)
-    "c-native": ["--buffers", "cpu", "--engine", "mujoco-c", "--set", "env.sim.c_collision=native"],
-    "c-procs2-native": ["--buffers", "cpu", "--engine", "mujoco-c", "--procs", "2", "--set", "env.sim.c_collision=native"],
+    # C's convex collision set: native GJK/EPA (training's default on the mix) or libccd's MPR (slower,
+    # right on the sinusoid's waves, the evaluation default: docs/cpu_training.md)
+    **{f"{name}-{coll}": flags + ["--set", f"env.sim.c_collision={coll}"]
+       for name, flags in (("c", ["--buffers", "cpu", "--engine", "mujoco-c"]),
+                           ("c-procs2", ["--buffers", "cpu", "--engine", "mujoco-c", "--procs", "2"]))
+       for coll in ("libccd", "native")},
     "main": [],
 }
 

@@ -58,11 +58,11 @@ def test_host_call_runs_between_the_kernels_of_every_replay(use_graph):
         assert isinstance(parts, tuple) and len(parts) == 3 and parts[1] is triple
 
 
-def _training_mix_world(engine: str, n: int, seed: int = 0) -> World:
+def _training_mix_world(engine: str, n: int, seed: int = 0, c_collision: str = "libccd") -> World:
     from kresl_warp.terrains.training_mix import TrainingMix
 
     terrain = TrainingMix()
-    cfg = size_for_cpu(SimConfig(num_envs=n, engine=engine, seed=seed))
+    cfg = size_for_cpu(SimConfig(num_envs=n, engine=engine, seed=seed, c_collision=c_collision))
     world = World(cfg, terrain=terrain)
     start = terrain.tile_origins(n, np.random.default_rng(seed))
     start[:, 2] += cfg.init_height
@@ -71,13 +71,15 @@ def _training_mix_world(engine: str, n: int, seed: int = 0) -> World:
     return world
 
 
-def test_standing_on_bumps_matches_mujoco_warp():
+@pytest.mark.parametrize("c_collision", ["libccd", "native"])  # native: what training on the mix uses
+def test_standing_on_bumps_matches_mujoco_warp(c_collision):
     """Dropped from 0.30 m onto bumps and Perlin tiles, 2 s under PD: the trunks of the two engines
     end within 2 cm of each other (a drop onto a bump's edge can settle a centimetre apart; most envs
-    agree to 5 mm), height within 3 mm, with the same feet down and no body contact."""
+    agree to 5 mm), height within 3 mm, with the same feet down and no body contact; with either of
+    C's convex collisions."""
     ends = {}
     for engine in ("mujoco-warp", "mujoco-c"):
-        world = _training_mix_world(engine, 8)
+        world = _training_mix_world(engine, 8, c_collision=c_collision)
         for _ in range(400):
             world.step()
         ends[engine] = (world.numpy_state()["root_pos"], world.foot_contact.numpy(), world.body_contact.numpy(),
@@ -125,14 +127,16 @@ def test_kernel_walks_like_mujoco_warp():
     assert np.abs(np.angle(np.exp(1j * (yc - yw)))).max() < 0.05
 
 
-def test_residual_env_rewards_agree():
+@pytest.mark.parametrize("c_collision", ["libccd", "native"])  # native: what training on the mix uses
+def test_residual_env_rewards_agree(c_collision):
     """The residual env as training runs it (kernel chasing targets on the training mix, pushes,
-    random residuals), 2 s: reward per step and the share of feet on the ground agree within 5 %."""
+    random residuals), 2 s: reward per step and the share of feet on the ground agree within 5 %,
+    with either of C's convex collisions."""
     from helpers import training_mix_rollout
 
     runs = {}
     for engine in ("mujoco-warp", "mujoco-c"):
-        sim = size_for_cpu(SimConfig(num_envs=8, device="cpu", seed=1, engine=engine))
+        sim = size_for_cpu(SimConfig(num_envs=8, device="cpu", seed=1, engine=engine, c_collision=c_collision))
         env, _, rewards, feet = training_mix_rollout(sim, 400)
         runs[engine] = (rewards.mean().item(), feet.mean(), int(env.world.blowup_count.numpy().sum()))
     (rw, fw, bw), (rc, fc, bc) = runs.values()

@@ -64,6 +64,18 @@ def test_paper_preset_is_the_spec_ppo():
         preset_config("slow")
 
 
+def test_mujoco_c_collision_is_native_on_the_training_mix_only():
+    """C's native collision, checked on the training mix (tests/test_mujoco_c.py), is what training
+    there uses; any other training terrain and the evaluation world keep libccd, which the sinusoid
+    needs (tests/test_mujoco_c.py::test_the_mpc_walks_onto_the_sinusoid_without_a_launch)."""
+    from kresl_warp.evaluation.config import eval_world
+
+    for preset in ("paper", "fast"):
+        assert preset_config(preset).env.sim.c_collision == "native"
+        assert preset_config(preset, terrain="sinusoidal").env.sim.c_collision == "libccd"
+    assert eval_world().sim.c_collision == "libccd"
+
+
 def test_rsl_rl_builds_the_paper_networks():
     """Actor 54-128-128-128-12 and critic 54-128-128-64-1 (the paper's shared 128x2 trunk with a
     128 actor head and a 64 critic head, unshared in rsl-rl)."""

@@ -33,6 +33,15 @@ incline, as on the seesaw): none, the paper's mix. Every run with ramps tiles (0
 against the same recipe without them (docs/results.md, "Residual agent"); ``--set
 ramps_fraction=0.25`` puts them back."""
 
+TRAIN_C_COLLISION = "native"
+"""Convex collision of the ``mujoco-c`` engine (``--engine mujoco-c``) when training on the training
+mix: C's native GJK/EPA, 1.4x libccd's speed there (5.1x the old CPU rate with ``--procs 2``, against
+3.7x). On the training mix's bumps and Perlin tiles it stands, walks and learns as MuJoCo-Warp does
+(tests/test_mujoco_c.py, both collisions; the learning curve per env step in docs/cpu_training.md);
+it is wrong on the sinusoid course's waves under the MPC's stance forces, which training does not
+see, so evaluation and every other terrain keep :class:`~kresl_warp.config.SimConfig`'s ``libccd``.
+``--set env.sim.c_collision=libccd`` trains with it."""
+
 RUN_KIND = "kresl-train"
 """Marker in ``train.json`` that identifies a training run directory."""
 
@@ -204,6 +213,8 @@ def preset_config(
     if total_steps <= 0:
         raise BadInput(f"--steps must be > 0, got {total_steps}")
     env = ResidualEnvConfig(sim=SimConfig(num_envs=num_envs, device=device, seed=seed), terrain=terrain, seed=seed)
+    if terrain == "training_mix":
+        env.sim.c_collision = TRAIN_C_COLLISION
     if preset == "paper":
         steps = max(1, round(PAPER_ROLLOUT / num_envs))
         ppo = PPOConfig(
