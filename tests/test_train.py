@@ -267,10 +267,15 @@ def test_policy_file_round_trip_and_refusals(tmp_path):
     cfg = preset_config("fast", num_envs=8)
     rcfg = rsl_rl_config(cfg)
     actor = build_actor(rcfg, 54, 12)
-    ckpt = {"format": RUN_KIND, "rsl_rl_cfg": rcfg, "alg": {"actor_state_dict": actor.state_dict()}}
+    ckpt = {"format": RUN_KIND, "rsl_rl_cfg": rcfg, "alg": {"actor_state_dict": actor.state_dict()},
+            "iteration": 7, "env_steps": 168, "wall_s": 1.5}
     _atomic_torch_save(ckpt, tmp_path / "checkpoint.pt")
     dst = _save(tmp_path, tmp_path / "agent.pt", {"steps": 1})
-    assert torch.load(dst, weights_only=True)["format"] == POLICY_KIND
+    saved = torch.load(dst, weights_only=True)
+    assert saved["format"] == POLICY_KIND
+    # where the actor came from (what ship_agent reads to stop the run's numbers at its iteration)
+    assert saved["meta"] == {"iteration": 7, "env_steps": 168, "wall_s": 1.5, "from": "checkpoint.pt", "steps": 1}
+    assert torch.load(_save(dst, tmp_path / "copy.pt"), weights_only=True)["meta"] == saved["meta"]
     obs = TensorDict({"policy": torch.randn(5, 54)}, batch_size=[5])
     torch.testing.assert_close(load_policy(dst)(obs), actor.eval()(obs))
 

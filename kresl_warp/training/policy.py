@@ -68,12 +68,20 @@ def _load_weights(path: Path, device: str) -> dict:
 def policy_state(path: str | os.PathLike, device: str = "cpu") -> tuple[dict, dict, Path]:
     """(rsl-rl config, actor state dict, file) of a ``kresl train`` checkpoint (``checkpoint.pt`` or
     its run directory) or of a slim policy file, loaded with ``weights_only=True``."""
+    ckpt, path = _load_checkpoint(path, device)
+    return ckpt["rsl_rl_cfg"], _actor_state(ckpt), path
+
+
+def _load_checkpoint(path: str | os.PathLike, device: str = "cpu") -> tuple[dict, Path]:
+    """(contents, file) of a checkpoint, its run directory or a slim policy file."""
     path = Path(path)
     if path.is_dir():
         path = path / CHECKPOINT
-    ckpt = _load_weights(path, device)
-    state = ckpt["actor_state_dict"] if ckpt["format"] == POLICY_KIND else ckpt["alg"]["actor_state_dict"]
-    return ckpt["rsl_rl_cfg"], state, path
+    return _load_weights(path, device), path
+
+
+def _actor_state(ckpt: dict) -> dict:
+    return ckpt["actor_state_dict"] if ckpt["format"] == POLICY_KIND else ckpt["alg"]["actor_state_dict"]
 
 
 def _load_actor_state(actor, state: dict, path: Path) -> None:
@@ -115,9 +123,13 @@ def check_init_policy(path: str | os.PathLike, cfg: TrainConfig) -> Path:
 
 def save_policy(checkpoint: str | os.PathLike, dst: str | os.PathLike, meta: dict | None = None) -> Path:
     """Write the actor of a training checkpoint as a slim policy file (no optimizer, no critic),
-    atomically. Returns ``dst``."""
-    rsl_cfg, state, _ = policy_state(checkpoint)
-    return _write_policy(dst, rsl_cfg, state, meta)
+    atomically. Its ``meta`` says where the actor came from: the checkpoint's iteration, env steps
+    and wall time and the file (a slim policy keeps its own), updated by ``meta``. Returns ``dst``."""
+    ckpt, path = _load_checkpoint(checkpoint)
+    origin = (dict(ckpt.get("meta") or {}) if ckpt["format"] == POLICY_KIND else
+              {"iteration": int(ckpt["iteration"]), "env_steps": int(ckpt["env_steps"]),
+               "wall_s": round(float(ckpt["wall_s"]), 3), "from": path.name})
+    return _write_policy(dst, ckpt["rsl_rl_cfg"], _actor_state(ckpt), {**origin, **(meta or {})})
 
 
 def _write_policy(dst: str | os.PathLike, rsl_rl_cfg: dict, actor_state: dict, meta: dict | None) -> Path:
