@@ -9,6 +9,8 @@
 #   bgcollect           starts (setsid, in the background) the 500-target trot and ext collections, 7 workers each
 #   mixbench            bare `kresl bench` on the training ground at the trainbench sizes (TB_SIZES)
 #   trainbench          training throughput (sim + PPO) at 16384 and 4096 envs, nothing else running
+#   profile             benchmarks/profile_train.py at each TB_SIZES: a training iteration's parts and the PPO
+#                       update's operators (rsl-rl's Adam against a fused one)
 #   train               `kresl train --preset fast` at 4096 envs for TRAIN_MINUTES (default 3); TRAIN_INIT=POLICY starts
 #                       the actor from a policy file (e.g. kresl_warp/pretrained/agent.pt) instead of from scratch
 #   trainpair           two `train` runs side by side: /tmp/train4k and /tmp/train4k_b (TRAIN_B_ARGS, TRAIN_B_SEED)
@@ -90,6 +92,12 @@ for stage in "$@"; do
           --steps ${TB_STEPS:-6M} --device cuda:0 --seed 0 --push-stride ${PUSH_STRIDE:-5} --out /tmp/tp$n 2>&1 \
           | grep -E "^it|preset|done" | tail -3 | tee "$OUT/train_tp$n.txt"
         cp /tmp/tp$n/metrics.csv "$OUT/train_tp${n}_metrics.csv" 2>/dev/null
+      done ;;
+    profile)
+      for n in ${TB_SIZES:-4096}; do
+        log profile $n
+        timeout ${PROFILE_TIMEOUT:-240} python3 benchmarks/profile_train.py --device cuda:0 --envs $n \
+          --push-stride ${PUSH_STRIDE:-5} --out "$OUT/profile_train_$n.json" 2>&1 | grep -v "^Module" | tail -40
       done ;;
     mixbench)
       # the bare `kresl bench` figure on the training ground at the trainbench sizes, for the ratio
