@@ -215,6 +215,9 @@ def test_mpc_reaches_target_and_a_huge_push_topples_it():
     sweep = push_sweep(["mpc"], attempts=1, device="cpu", seed=0, kernel=None, policy=None, forces=(0, 2500))
     assert sweep["controllers"]["mpc"]["success"] == [1.0, 0.0]
     assert sweep["controllers"]["mpc"]["fall"] == [0.0, 1.0]
+    assert sweep["controllers"]["mpc"]["attempt_success"] == [[True], [False]]
+    heading = np.asarray(sweep["push_heading_deg"])
+    assert heading.shape == (2, 1) and np.all(np.abs(heading) <= 180.0)
 
 
 def test_residual_env_follows_the_plan():

@@ -6,7 +6,10 @@ per episode; on a GPU every course in one world) until each has ended (see
 step, targets reached, success (all targets) and fall rate, each mean ± std over episodes. :func:`push_sweep` walks the robot on flat ground to one target
 3 m ahead and pushes it 2 s after the start, once per episode, with each force of 250..900 N
 (step 50) in a random horizontal direction at a random point of the trunk's surface, 10 attempts
-per force and controller; success = target reached. Results are plain dicts (JSON-ready).
+per force and controller; success = target reached. Results are plain dicts (JSON-ready); the
+sweep's also hold each attempt's push heading (the direction the force points, in degrees from the
+robot's starting forward axis, which faces the target: 0 pushes it forward, 90 to its left, 180
+back) and outcome, to see which directions fail.
 
 This module runs the episodes; :mod:`~kresl_warp.evaluation.report` reduces and reports them,
 :mod:`~kresl_warp.evaluation.merge` merges the parts of a ``--jobs`` run (both re-exported here).
@@ -230,8 +233,10 @@ def push_sweep(controllers: list[str], *, attempts: int, device: str, seed: int,
     from kresl_warp.evaluation.runners import world_groups
 
     one, force, point = push_plan(forces, attempts, seed)
+    heading = np.degrees(np.arctan2(force[:, 1], force[:, 0])).reshape(len(forces), attempts)
     out: dict = {"forces": list(map(int, forces)), "attempts": attempts, "push_time": push_time,
-                 "duration": duration, "substep_stride": substep_stride, "controllers": {}}
+                 "duration": duration, "substep_stride": substep_stride,
+                 "push_heading_deg": np.round(heading, 1).tolist(), "controllers": {}}
     e = one.num_episodes
     for group in world_groups(controllers, together):
         g = len(group)
@@ -250,7 +255,8 @@ def push_sweep(controllers: list[str], *, attempts: int, device: str, seed: int,
             sl = slice(k * e, (k + 1) * e)
             ok = np.asarray(res["success"], dtype=np.float64)[sl].reshape(len(forces), attempts)
             fell = np.asarray(res["fell"], dtype=np.float64)[sl].reshape(len(forces), attempts)
-            out["controllers"][name] = {"success": ok.mean(axis=1).tolist(), "fall": fell.mean(axis=1).tolist()}
+            out["controllers"][name] = {"success": ok.mean(axis=1).tolist(), "fall": fell.mean(axis=1).tolist(),
+                                        "attempt_success": ok.astype(bool).tolist()}
             if "rows_peak" in res:
                 out["controllers"][name]["buffers"] = buffer_use({k: np.asarray(v)[sl] for k, v in res.items()})
     out["controllers"] = {c: out["controllers"][c] for c in controllers}
