@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import typer
 
+from kresl_warp.cli import average as _average
 from kresl_warp.cli import bench as _bench
 from kresl_warp.cli import collect as _collect
 from kresl_warp.cli import evaluate as _eval
@@ -53,6 +54,7 @@ app.command("fit-kernel")(_fit_kernel.fit_kernel)
 app.command("train")(_train.train)
 app.command("bench")(_bench.bench)
 app.command("eval")(_eval.eval_cmd)
+app.command("average")(_average.average)
 app.add_typer(terrain_app, name="terrain")
 app.add_typer(analyze_app, name="analyze")
 guard_app(app)

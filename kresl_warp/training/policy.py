@@ -126,10 +126,16 @@ def save_policy(checkpoint: str | os.PathLike, dst: str | os.PathLike, meta: dic
     atomically. Its ``meta`` says where the actor came from: the checkpoint's iteration, env steps
     and wall time and the file (a slim policy keeps its own), updated by ``meta``. Returns ``dst``."""
     ckpt, path = _load_checkpoint(checkpoint)
-    origin = (dict(ckpt.get("meta") or {}) if ckpt["format"] == POLICY_KIND else
-              {"iteration": int(ckpt["iteration"]), "env_steps": int(ckpt["env_steps"]),
-               "wall_s": round(float(ckpt["wall_s"]), 3), "from": path.name})
-    return _write_policy(dst, ckpt["rsl_rl_cfg"], _actor_state(ckpt), {**origin, **(meta or {})})
+    return _write_policy(dst, ckpt["rsl_rl_cfg"], _actor_state(ckpt), {**_origin(ckpt, path), **(meta or {})})
+
+
+def _origin(ckpt: dict, path: Path) -> dict:
+    """Where a checkpoint's actor came from: a slim policy's own ``meta``, else the checkpoint's
+    iteration, env steps, wall time and file name."""
+    if ckpt["format"] == POLICY_KIND:
+        return dict(ckpt.get("meta") or {})
+    return {"iteration": int(ckpt["iteration"]), "env_steps": int(ckpt["env_steps"]),
+            "wall_s": round(float(ckpt["wall_s"]), 3), "from": path.name}
 
 
 def _write_policy(dst: str | os.PathLike, rsl_rl_cfg: dict, actor_state: dict, meta: dict | None) -> Path:
@@ -170,3 +176,47 @@ def export_policy(actor, out_dir: Path) -> tuple[Path, Path]:
     atomic_write_via(onnx_path, write_onnx)
     atomic_write_via(jit_path, lambda tmp: jit_model.save(tmp))
     return onnx_path, jit_path
+
+
+
+def average_policies(sources: list[str | os.PathLike], dst: str | os.PathLike,
+                     weights: list[float] | None = None, meta: dict | None = None) -> Path:
+    """Write the weighted average of several actors as one slim policy file, atomically: a "model
+    soup" (Wortsman et al. 2022), for fine-tunes of one policy, which keeps what each of them learned.
+
+    The actors must share their rsl-rl actor config. Network weights and the action std are averaged
+    with ``weights`` (default equal; finite, >= 0, not all 0; normalised here); the observation
+    normaliser becomes the mixture of the sources' statistics (weighted mean of the means, variance
+    of the mixture, std its root), its sample count the largest. The file's ``meta`` lists each
+    source with its weight and its own ``meta``. Returns ``dst``.
+    """
+    if len(sources) < 2:
+        raise BadInput(f"averaging needs at least two policies, got {len(sources)}")
+    w = [1.0] * len(sources) if weights is None else [float(x) for x in weights]
+    if len(w) != len(sources):
+        raise BadInput(f"{len(w)} weights for {len(sources)} policies")
+    if not all(0.0 <= x < float("inf") for x in w) or sum(w) <= 0.0:
+        raise BadInput(f"weights must be finite, >= 0 and not all 0, got {w}")
+    w = [x / sum(w) for x in w]
+    ckpts = [_load_checkpoint(p) for p in sources]
+    cfg0, path0 = ckpts[0][0]["rsl_rl_cfg"], ckpts[0][1]
+    states = [_actor_state(c) for c, _ in ckpts]
+    for (ckpt, path), state in zip(ckpts[1:], states[1:]):
+        same = ckpt["rsl_rl_cfg"].get("actor") == cfg0.get("actor") and state.keys() == states[0].keys()
+        if not same or any(state[k].shape != v.shape for k, v in states[0].items()):
+            raise BadInput(f"{path} and {path0} hold different actors; only policies of one actor config average")
+    avg = {}
+    for key, ref in states[0].items():
+        stack = torch.stack([s[key].double() for s in states])
+        if ref.is_floating_point():
+            avg[key] = torch.tensordot(torch.tensor(w, dtype=torch.float64), stack, dims=1).to(ref.dtype)
+        else:  # the normaliser's sample count
+            avg[key] = stack.max(dim=0).values.to(ref.dtype)
+    norm = "obs_normalizer."
+    if norm + "_var" in avg:
+        mean = avg[norm + "_mean"].double()
+        var = sum(wi * (s[norm + "_var"].double() + (s[norm + "_mean"].double() - mean) ** 2) for wi, s in zip(w, states))
+        avg[norm + "_var"], avg[norm + "_std"] = var.float(), var.sqrt().float()
+    origin = {"averaged": [{"file": str(path), "weight": round(wi, 6), **_origin(ckpt, path)}
+                           for wi, (ckpt, path) in zip(w, ckpts)]}
+    return _write_policy(dst, cfg0, avg, {**origin, **(meta or {})})
