@@ -182,7 +182,7 @@ for stage in "$@"; do
       tail -n 3 /tmp/collect_none.log /tmp/collect_ext.log 2>/dev/null ;;
     eval)
       log eval
-      agent=/tmp/train4k/agent.pt; [ -f $agent ] || agent=kresl_warp/pretrained/agent.pt
+      agent=${EVAL_AGENT:-/tmp/train4k/agent.pt}; [ -f $agent ] || agent=kresl_warp/pretrained/agent.pt
       ( time timeout ${EVAL_TIMEOUT:-560} kresl eval --terrain all --pushes --device cuda:0 --agent $agent --workers ${EVAL_WORKERS:-15} --jobs ${EVAL_JOBS:-4} --push-stride ${PUSH_STRIDE:-5} \
         --out /tmp/eval ) 2>&1 | grep -v "^Module" | tail -40 | tee "$OUT/eval.txt"
       tar czf "$OUT/eval.tgz" -C /tmp eval ;;

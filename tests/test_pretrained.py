@@ -123,3 +123,41 @@ def test_ship_agent_summarises_the_run(tmp_path):
     assert info["evaluations"][0]["courses"]["seesaw"]["kernel+agent"] == {
         "episodes": 16, "success": 0.5625, "targets": 3.5, "fall": 0.0625}
     assert info["pushes"]["force"] == list(cfg.env.push.force) and info["stopped_by"] == "test"
+
+
+def test_ship_average_summarises_each_source_run(tmp_path):
+    """ship_average writes, per source of an averaged policy, its weight and its own run's numbers
+    up to the source's iteration (worked out by hand), and refuses run folders that do not match."""
+    import torch
+
+    from kresl_warp.config import to_dict
+    from kresl_warp.pretrained import ship_average
+    from kresl_warp.train import POLICY_KIND, build_actor, load_policy, preset_config, rsl_rl_config
+    from kresl_warp.training.policy import average_policies
+
+    cols = "iteration,env_steps,wall_s,episodes,success_rate,fall_rate,targets_per_episode,env_steps_per_s,total_steps_per_s"
+    files, runs = [], []
+    for i, (seed, rows) in enumerate([(0, ["1,100,1.0,2,0.5,0.5,3,1000,500", "2,200,2.0,2,1.0,0.0,5,1000,500"]),
+                                      (1, ["1,100,1.0,4,0.25,0.0,2,3000,1500", "2,200,2.0,1,0.0,1.0,1,3000,1500"])]):
+        cfg = preset_config("fast", num_envs=8, seed=seed)
+        run = tmp_path / f"run{i}"
+        run.mkdir()
+        (run / "train.json").write_text(json.dumps({"train": to_dict(cfg), "rsl_rl": rsl_rl_config(cfg)}))
+        (run / "metrics.csv").write_text("\n".join([cols, *rows]) + "\n")
+        torch.manual_seed(seed)
+        files.append(tmp_path / f"p{i}.pt")
+        torch.save({"format": POLICY_KIND, "rsl_rl_cfg": rsl_rl_config(cfg), "meta": {"iteration": 2 - i},
+                    "actor_state_dict": build_actor(rsl_rl_config(cfg), 54, 12).state_dict()}, files[-1])
+        runs.append(run)
+    soup = average_policies(files, tmp_path / "soup.pt", [3, 1])
+    dst = ship_average(soup, runs, "kresl average (test)", dst=tmp_path / "agent.pt")
+    load_policy(dst)
+    info = json.loads(dst.with_suffix(".json").read_text())
+    a, b = info["sources"]
+    assert (a["weight"], b["weight"]) == (0.75, 0.25) and (a["seed"], b["seed"]) == (0, 1)
+    # source 0 up to iteration 2: (2 x 0.5 + 2 x 1.0) / 4 = 0.75; source 1 up to iteration 1: 0.25
+    assert a["iterations"] == 2 and a["training_success_last_100_iterations"]["success_rate"] == 0.75
+    assert b["iterations"] == 1 and b["training_success_last_100_iterations"] == {
+        "episodes": 4, "success_rate": 0.25, "fall_rate": 0.0, "targets_per_episode": 2.0}
+    with pytest.raises(ValueError, match="averages 2 policies; 1 run folders"):
+        ship_average(soup, runs[:1], "x", dst=tmp_path / "agent2.pt")

@@ -39,8 +39,7 @@ def ship_kernel(fit_dir: str | Path, variant: str, command: str, init: dict | No
                                  f"{c.get('workers')} --gait {c.get('gait')} --stance {c.get('t_stance')} "
                                  f"--variations {c.get('variations')} --seed {c.get('seed')} --out {data_dir}"),
                      "collect": c}
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                            cwd=HERE).stdout.strip()
+    commit = _commit()
     dst = kernel_path(variant)
     atomic_write_via(dst, lambda tmp: shutil.copyfile(fit_dir / "kernel.pt", tmp))
     keep = {k: metrics[k] for k in ("best_val_l1", "best_epoch", "epochs", "val_l1_initial", "paper_val_l1",
@@ -107,6 +106,37 @@ def _in_repo(path: str) -> str:
     return mark + path.split(mark, 1)[1] if mark in path else path
 
 
+def _commit() -> str:
+    return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=HERE).stdout.strip()
+
+
+AGENT_WHAT = "residual PPO policy (actor only, kresl-policy format; load with kresl_warp.train.load_policy)"
+
+
+def _run_summary(run_dir: Path, iteration: int | None) -> dict:
+    """The training command's config of ``run_dir`` (its ``train.json``) and its env steps,
+    throughput and training success from ``metrics.csv`` up to ``iteration``."""
+    cfg = json.loads((run_dir / "train.json").read_text())["train"]
+    env = cfg["env"]
+    return {"kernel": _in_repo(cfg["kernel"]), "preset": cfg["preset"], "seed": cfg["seed"],
+            "terrain": env["terrain"], "terrain_overrides": env.get("terrain_overrides", {}),
+            "pushes": env["push"], "gamma": cfg["ppo"].get("gamma"),
+            **_training_summary(run_dir / "metrics.csv", iteration)}
+
+
+def _ship(policy: Path, info: dict, dst: str | Path | None) -> Path:
+    dst = Path(dst) if dst is not None else agent_path()
+    atomic_write_via(dst, lambda tmp: shutil.copyfile(policy, tmp))
+    atomic_write_text(dst.with_suffix(".json"), json.dumps(info, indent=2) + "\n")
+    return dst
+
+
+def _policy_meta(policy: Path) -> dict:
+    import torch
+
+    return torch.load(policy, map_location="cpu", weights_only=True).get("meta") or {}
+
+
 def ship_agent(policy: str | Path, run_dir: str | Path, command: str, device: str,
                evaluations: list[str | Path] = (), dst: str | Path | None = None, **notes) -> Path:
     """Copy a slim policy file (``train.save_policy``, or a run's ``best_policy.pt``) here as
@@ -115,23 +145,27 @@ def ship_agent(policy: str | Path, run_dir: str | Path, command: str, device: st
     and the success per course and push row of each ``kresl eval`` ``eval.json`` in ``evaluations``.
     ``dst``: where to write instead of the shipped agent.pt; ``notes``: further fields (e.g.
     ``stopped_by``) written as given. Returns the policy's path."""
-    import torch
-
     policy, run_dir = Path(policy), Path(run_dir)
-    meta = torch.load(policy, map_location="cpu", weights_only=True).get("meta") or {}
-    cfg = json.loads((run_dir / "train.json").read_text())["train"]
-    env = cfg["env"]
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                            cwd=HERE).stdout.strip()
-    info = {"what": "residual PPO policy (actor only, kresl-policy format; load with kresl_warp.train.load_policy)",
-            "command": command, "commit": commit, "device": device,
-            "policy": {"file": policy.name, **meta},
-            "kernel": _in_repo(cfg["kernel"]), "preset": cfg["preset"], "seed": cfg["seed"],
-            "terrain": env["terrain"], "terrain_overrides": env.get("terrain_overrides", {}),
-            "pushes": env["push"], "gamma": cfg["ppo"].get("gamma"),
-            **_training_summary(run_dir / "metrics.csv", meta.get("iteration")),
+    meta = _policy_meta(policy)
+    info = {"what": AGENT_WHAT, "command": command, "commit": _commit(), "device": device,
+            "policy": {"file": policy.name, **meta}, **_run_summary(run_dir, meta.get("iteration")),
             "evaluations": [_evaluation_summary(Path(e)) for e in evaluations], **notes}
-    dst = Path(dst) if dst is not None else agent_path()
-    atomic_write_via(dst, lambda tmp: shutil.copyfile(policy, tmp))
-    atomic_write_text(dst.with_suffix(".json"), json.dumps(info, indent=2) + "\n")
-    return dst
+    return _ship(policy, info, dst)
+
+
+def ship_average(policy: str | Path, run_dirs: list[str | Path], command: str, evaluations: list[str | Path] = (),
+                 dst: str | Path | None = None, **notes) -> Path:
+    """Ship an averaged policy (``kresl average``) as :func:`ship_agent` ships a trained one: agent.json
+    holds the averaging command, the commit, and per source (in the order of the policy's ``meta``)
+    its weight, its training run's config and numbers up to the source's iteration (``run_dirs``,
+    one per source), and the evaluations. Returns the policy's path."""
+    policy = Path(policy)
+    meta = _policy_meta(policy)
+    sources = meta.get("averaged") or []
+    if len(sources) != len(run_dirs):
+        raise ValueError(f"{policy} averages {len(sources)} policies; {len(run_dirs)} run folders given")
+    info = {"what": AGENT_WHAT + ", the weighted average of the sources' actors (kresl average)",
+            "command": command, "commit": _commit(), "policy": {"file": policy.name},
+            "sources": [{**src, **_run_summary(Path(run), src.get("iteration"))} for src, run in zip(sources, run_dirs)],
+            "evaluations": [_evaluation_summary(Path(e)) for e in evaluations], **notes}
+    return _ship(policy, info, dst)
