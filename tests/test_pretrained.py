@@ -81,8 +81,11 @@ def test_shipped_agent_has_provenance():
 
     load_policy(agent_path())
     info = json.loads(agent_path().with_suffix(".json").read_text())
-    assert info["command"].startswith("kresl train") and info["commit"]
-    assert info["env_steps"] > 1_000_000 and info["kernel"].endswith("kernel_base.pt")
+    assert info["commit"] and info["command"].split()[:2] in (["kresl", "train"], ["kresl", "average"])
+    runs = info.get("sources") or [info]  # an averaged agent: the training run of each of its sources
+    assert all(r["env_steps"] > 1_000_000 and r["kernel"].endswith("kernel_base.pt") for r in runs)
+    if "sources" in info:
+        assert abs(sum(r["weight"] for r in runs) - 1.0) < 1e-6
     courses = info["evaluations"][0]["courses"]
     assert {"tabletop", "seesaw", "sinusoidal", "stairs"} <= set(courses)
 
