@@ -469,3 +469,66 @@ def test_units_are_the_worlds_of_a_run():
     assert eval_units(["stairs"], ["kernel+agent", "mpc"], False, together=False) == [
         ("stairs", "kernel+agent"), ("stairs", "mpc")]
     assert len(eval_units(["stairs", "flat"], ctrls, True, together=False)) == 9
+
+
+def _descendants(pid: int) -> set[int]:
+    """Every live descendant of process ``pid`` (Linux: each process's parent from /proc)."""
+    parent = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        parent[int(stat.parent.name)] = int(fields[1])
+    out, frontier = set(), {pid}
+    while frontier:
+        frontier = {c for c, p in parent.items() if p in frontier} - out
+        out |= frontier
+    return out
+
+
+def _alive(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie, dead but not yet reaped, does not)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads process parents from /proc")
+def test_eval_jobs_sigterm_stops_every_part(tmp_path):
+    """``kill`` (SIGTERM) of a ``kresl eval --jobs`` run stops its part processes and their QP
+    workers with it, instead of leaving them running as orphans, and exits non-zero."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "ev"
+    # the push sweep's MPC part (140 episodes) outlasts the test by far
+    cmd = [sys.executable, "-m", "kresl_warp.cli.app", "eval", "--terrain", "flat", "--pushes", "--controller",
+           "mpc,kernel", "--episodes", "2", "--workers", "2", "--jobs", "2", "--out", str(out)]
+    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        kids: set[int] = set()
+        deadline = time.time() + 120
+        # both parts running, the MPC part with its QP workers: parent -> 2 parts -> >= 1 worker
+        while time.time() < deadline and p.poll() is None:
+            kids = _descendants(p.pid)
+            if len(kids) >= 3:
+                break
+            time.sleep(0.5)
+        assert p.poll() is None and len(kids) >= 3, "the parts did not start"
+        p.send_signal(signal.SIGTERM)
+        assert p.wait(timeout=60) != 0
+        deadline = time.time() + 30
+        while time.time() < deadline and any(_alive(k) for k in kids):
+            time.sleep(0.5)
+        left = [k for k in kids if _alive(k)]
+        assert not left, f"processes left running after SIGTERM: {left}"
+    finally:
+        try:
+            os.killpg(p.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass

@@ -9,9 +9,12 @@ runs them into :func:`part_dir` folders and merges what they wrote
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -145,6 +148,25 @@ def mpc_workers(units: list[tuple[str, str]], workers: int, args: dict) -> dict[
             for u in units}
 
 
+@contextlib.contextmanager
+def _terminate_as_exit():
+    """While the parts run, SIGTERM (``kill``, a batch system's time limit) exits through Python as
+    ``SystemExit(143)``, so that :func:`run_parallel` stops its parts instead of leaving them running
+    as orphans. Outside the main thread (where Python cannot take signals) nothing changes."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise SystemExit(128 + signum)
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def run_parallel(units: list[tuple], share: dict, out: Path, jobs: int, args: dict, console) -> tuple[list, dict]:
     """Run each unit, a (terrains or "pushes", controllers) pair or an episode shard of one
     (:func:`shard_units`), as its own ``kresl eval`` process with ``share[unit]`` QP workers,
@@ -183,7 +205,7 @@ def run_parallel(units: list[tuple], share: dict, out: Path, jobs: int, args: di
         except (OSError, ValueError, TypeError):
             return 0.0
 
-    with progress_bars(console) as bar:
+    with progress_bars(console) as bar, _terminate_as_exit():
         tasks = {u: bar.add_task(" ".join(u), total=1.0, start=False) for u in pending}
         try:
             while pending or procs:
@@ -225,8 +247,8 @@ def run_parallel(units: list[tuple], share: dict, out: Path, jobs: int, args: di
                     bar.update(tasks[unit], completed=1.0)
                     bar.stop_task(tasks[unit])
                     bar.console.print(f"finished {' '.join(unit)} ({time.time() - t_start:.0f} s)")
-        except (BadInput, KeyboardInterrupt):
-            for _, p, _, _ in procs:  # no part outlives the run
+        except (BadInput, KeyboardInterrupt, SystemExit):
+            for _, p, _, _ in procs:  # no part outlives the run (a failed part, Ctrl-C or SIGTERM)
                 p.terminate()
             for _, p, _, _ in procs:
                 p.wait()
