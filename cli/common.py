@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from kresl_warp.errors import BAD_INPUT_EXIT, BadInput
+from kresl_warp.errors import BAD_INPUT_EXIT, INTERRUPTED_EXIT, BadInput
 
 __all__ = ["BadInput", "fail", "check_device", "check_out_file", "run_guarded", "guard", "guard_app",
            "interrupted", "BUFFERS", "check_buffers", "size_buffers", "ENGINE_HELP", "check_engine", "apply_engine"]
@@ -98,7 +98,7 @@ def run_guarded(fn, *args, **kwargs):
 def interrupted(message: str) -> None:
     """Ctrl-C: print ``interrupted: message`` (what was saved) on stderr and exit with code 130."""
     typer.echo(f"interrupted: {message}", err=True)
-    raise typer.Exit(code=130)
+    raise typer.Exit(code=INTERRUPTED_EXIT)
 
 
 def guard(fn):

@@ -11,7 +11,7 @@ import typer
 from kresl_warp import checks
 from kresl_warp import overrides as ov
 from kresl_warp.cli.common import ENGINE_HELP, apply_engine, check_buffers, check_device, check_engine, fail, size_buffers
-from kresl_warp.errors import BadInput
+from kresl_warp.errors import INTERRUPTED_EXIT, BadInput
 
 
 def _auto_device() -> str:
@@ -244,6 +244,6 @@ def train(
             shutdown()
     if result.interrupted:
         echo(f"interrupted: checkpoint saved at iteration {result.iteration} in {out}")
-        raise typer.Exit(code=130)
+        raise typer.Exit(code=INTERRUPTED_EXIT)
     echo(f"done: {result.iteration} iterations, {result.env_steps:,} env steps; policy.onnx, policy.pt and "
          f"learning_curve.png in {out}; evaluate it with `kresl eval --agent {out}`")

@@ -60,8 +60,11 @@ def launch(nproc: int, cpu: bool, argv: list[str] | None = None) -> int:
         env["OMP_NUM_THREADS"] = "1"
     else:
         env["NCCL_NVLS_ENABLE"] = env.get("NCCL_NVLS_ENABLE", "0")
-    # Ctrl-C reaches torchrun, which passes it to the ranks (they stop together after the iteration
-    # and save); this process only waits for them, as a shell would
+    # Ctrl-C (the terminal's, or GNU timeout's, sent to the whole process group) reaches the ranks
+    # themselves: they stop together after the iteration and save. This process and torchrun only
+    # wait for them, as a shell would: torchrun's own handler for SIGINT would send the ranks a
+    # second one while they save, which aborts them (_StopOnSigint), and print a traceback
+    env["TORCHELASTIC_SIGNALS_TO_HANDLE"] = "SIGTERM,SIGHUP,SIGQUIT"
     main = threading.current_thread() is threading.main_thread()
     old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
     try:
@@ -142,27 +145,36 @@ def shutdown() -> None:
 
 def torchrun() -> None:
     """``torch.distributed.run`` (this module's ``__main__``), quiet where the ranks have said why
-    they stopped: when a rank exits with :data:`~kresl_warp.errors.BAD_INPUT_EXIT` (its one-line error is printed),
+    they stopped: when a rank exits with :data:`~kresl_warp.errors.BAD_INPUT_EXIT` (its one-line error is printed)
+    or with :data:`~kresl_warp.errors.INTERRUPTED_EXIT` after a Ctrl-C (its ``interrupted:`` line says what it saved),
     torchrun's own log lines, traceback and failure report are left out and this process exits
-    with 2 too. Any other failure prints torchrun's report and exits with the rank's code."""
+    with that code too; so it does when torchrun itself is stopped by a signal (SIGTERM: it stops
+    the ranks). Any other failure prints torchrun's report and exits with the rank's code. SIGINT
+    is the ranks' alone (see :func:`launch`): this process ignores it."""
     import logging
 
+    from torch.distributed.elastic.multiprocessing.api import SignalException
     from torch.distributed.elastic.multiprocessing.errors import ChildFailedError
     from torch.distributed.run import main
 
-    from kresl_warp.errors import BAD_INPUT_EXIT
+    from kresl_warp.errors import BAD_INPUT_EXIT, INTERRUPTED_EXIT
 
     for name in list(logging.root.manager.loggerDict):  # each sets its own level when created
         if name.startswith("torch.distributed"):
             logging.getLogger(name).setLevel(logging.CRITICAL)
+    if "SIGINT" not in os.environ.get("TORCHELASTIC_SIGNALS_TO_HANDLE", "SIGINT"):
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         main()
     except ChildFailedError as exc:
         codes = [f.exitcode for f in exc.failures.values()]
-        if BAD_INPUT_EXIT in codes:
-            sys.exit(BAD_INPUT_EXIT)
+        for quiet in (BAD_INPUT_EXIT, INTERRUPTED_EXIT):
+            if quiet in codes:
+                sys.exit(quiet)
         print(exc, file=sys.stderr)
         sys.exit(next((c for c in codes if c and c > 0), 1))
+    except SignalException as exc:
+        sys.exit(128 + int(exc.sigval))
 
 
 if __name__ == "__main__":

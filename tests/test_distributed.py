@@ -102,3 +102,38 @@ def test_bad_input_under_procs_is_one_line(tmp_path):
     lines = [ln for ln in (p.stdout + p.stderr).splitlines() if ln.strip() and not ln.startswith("Warp CUDA")]
     assert p.returncode == 2, p.stderr
     assert lines == [f"error: kernel file {missing} not found"] * 2, lines
+
+
+def test_ctrl_c_stops_both_ranks_with_a_checkpoint_and_no_traceback(tmp_path):
+    """Ctrl-C (SIGINT to the whole process group, as a terminal or GNU timeout sends it) during a
+    ``--procs 2`` run: the ranks stop together after their iteration and save, torchrun stays out
+    of it (no traceback, no second signal to the saving ranks), and the command exits 130 with the
+    one ``interrupted:`` line."""
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    p = subprocess.Popen([sys.executable, "-m", "kresl_warp.cli.app", "train", "--kernel", str(KERNEL), "--device",
+                          "cpu", "--procs", "2", "--envs", "4", "--steps", "100000", "--terrain", "flat", "--seed", "3",
+                          "--out", str(out)], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True, start_new_session=True)
+    try:
+        deadline = time.time() + 240
+        # two iterations logged by rank 0: both ranks are in the training loop
+        while time.time() < deadline and p.poll() is None:
+            rows = (out / "metrics.csv").read_text().splitlines() if (out / "metrics.csv").exists() else []
+            if len(rows) >= 3:
+                break
+            time.sleep(0.5)
+        assert p.poll() is None, p.communicate()[1][-3000:]
+        os.killpg(p.pid, signal.SIGINT)
+        _, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == 130, err[-3000:]
+    assert "interrupted: checkpoint saved at iteration" in err
+    assert "Traceback" not in err and "SignalException" not in err, err[-3000:]
+    a, b = _state(out / "checkpoint.pt"), _state(out / ".rank1" / "checkpoint.pt")
+    assert a["iteration"] == b["iteration"] >= 2
