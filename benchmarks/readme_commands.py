@@ -7,8 +7,8 @@ wrote, e.g. ``runs/ft0``), each in its own process group.
 A command still running after ``--timeout`` seconds gets SIGINT (``kresl train`` then saves and
 exports as at its end; ``kresl eval`` stops) and, 60 s later, SIGKILL; it is reported as
 ``stopped``, with its last line of output, so that a long command counts as "runs as written" when
-it was going when stopped. Commands that ask for ``cuda`` are skipped without a GPU, and so are the commands of a block after
-one that was stopped.
+it was going when stopped. Commands that ask for ``cuda`` are skipped without a GPU, and so are those that read what a stopped
+command was writing (its ``--out``).
 
     python benchmarks/readme_commands.py --clone /tmp/fresh --timeout 120 --skip pytest --out readme_commands.json
 
@@ -61,6 +61,11 @@ def block_commands(block: str) -> list[str]:
     return out + (["\n".join(comp)] if comp else [])
 
 
+def out_paths(cmd: str) -> list[str]:
+    """The ``--out`` values of a command, a loop's ``runs/ft$s`` as its prefix ``runs/ft``."""
+    return [m.split("$")[0] for m in re.findall(r"--out\s+(\S+)", cmd)]
+
+
 def has_gpu() -> bool:
     try:
         import torch
@@ -107,17 +112,18 @@ def main() -> int:
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     results = []
     for i, block in enumerate(blocks):
-        cut = False  # a command of this block was stopped: the later ones may need what it did not write
+        unwritten: list[str] = []  # the --out paths of stopped commands: what they did not finish writing
         for cmd in block_commands(block):
             if "cuda" in cmd and not gpu:
                 res = {"skipped": "needs a GPU"}
             elif any(t in cmd for t in args.skip):
                 res = {"skipped": "--skip"}
-            elif cut:
-                res = {"skipped": "an earlier command of its block was stopped"}
+            elif any(u in cmd for u in unwritten):
+                res = {"skipped": "reads what a stopped command did not finish"}
             else:
                 res = run_block(cmd, args.clone, args.timeout, env)
-                cut = res["stopped"]
+                if res["stopped"]:
+                    unwritten += out_paths(cmd)
             res = {"block": i, "command": cmd, **res}
             results.append(res)
             print(json.dumps(res), flush=True)

@@ -30,3 +30,9 @@ def test_readme_blocks_hold_the_three_user_commands():
     assert cmds[0].startswith("pip install -e") and cmds[1] == "pytest"
     assert cmds[2] == "kresl eval --terrain stairs"
     assert any(c.startswith("kresl train") and "cuda" in c for c in cmds[3:])
+
+
+def test_out_paths_of_a_command_and_of_a_loop():
+    assert rc.out_paths("kresl train --kernel k.pt --out runs/g995 --set a=1") == ["runs/g995"]
+    assert rc.out_paths("for s in 0 1; do\n  kresl train --out runs/ft$s\ndone") == ["runs/ft"]
+    assert rc.out_paths("kresl eval --terrain stairs") == []
