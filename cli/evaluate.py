@@ -130,6 +130,10 @@ def eval_cmd(
     import warp as wp
 
     wp.config.log_level = wp.LOG_WARNING
+    if progress_file is not None:  # a part of a --jobs run: it ends with the run that started it
+        from kresl_warp.children import exit_with_parent
+
+        exit_with_parent()
     from kresl_warp.evaluation import protocol as pr
     from kresl_warp.evaluation.runners import CONTROLLERS
 

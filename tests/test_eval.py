@@ -496,9 +496,11 @@ def _alive(pid: int) -> bool:
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads process parents from /proc")
-def test_eval_jobs_sigterm_stops_every_part(tmp_path):
-    """``kill`` (SIGTERM) of a ``kresl eval --jobs`` run stops its part processes and their QP
-    workers with it, instead of leaving them running as orphans, and exits non-zero."""
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGKILL"])
+def test_eval_jobs_kill_stops_every_part(tmp_path, sig):
+    """``kill`` of a ``kresl eval --jobs`` run stops its part processes and their QP workers with
+    it, instead of leaving them running as orphans: SIGTERM through the run's clean-up, SIGKILL
+    (no clean-up) through each child's watch on its parent (``kresl_warp.children``)."""
     import os
     import signal
     import subprocess
@@ -520,13 +522,13 @@ def test_eval_jobs_sigterm_stops_every_part(tmp_path):
                 break
             time.sleep(0.5)
         assert p.poll() is None and len(kids) >= 3, "the parts did not start"
-        p.send_signal(signal.SIGTERM)
+        p.send_signal(getattr(signal, sig))
         assert p.wait(timeout=60) != 0
         deadline = time.time() + 30
         while time.time() < deadline and any(_alive(k) for k in kids):
             time.sleep(0.5)
         left = [k for k in kids if _alive(k)]
-        assert not left, f"processes left running after SIGTERM: {left}"
+        assert not left, f"processes left running after {sig}: {left}"
     finally:
         try:
             os.killpg(p.pid, signal.SIGKILL)

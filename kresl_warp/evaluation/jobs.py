@@ -18,6 +18,7 @@ import threading
 import time
 from pathlib import Path
 
+from kresl_warp.children import PARENT_ENV
 from kresl_warp.errors import BadInput
 
 # protocol and runners (torch, Warp) are imported where used: the CLI imports this module at start
@@ -185,7 +186,8 @@ def run_parallel(units: list[tuple], share: dict, out: Path, jobs: int, args: di
     # one torch thread per part: the parts already fill the cores, and torch's default of one thread
     # per core in each of them oversubscribes (kernel and kernel+agent on the stairs side by side on
     # 2 cores, 6 s per target: 71 s with the default, 47 s with one thread each)
-    env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
+    env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1"),
+           PARENT_ENV: str(os.getpid())}  # each part ends with this process (kresl_warp.children)
     procs: list[tuple[tuple, subprocess.Popen, Path, float]] = []
     # longest first: the push sweep, the MPC, then the agent's runs (the policy on top of the kernel,
     # and fewer early falls: 191 s against the kernel's 78 s on the stairs)

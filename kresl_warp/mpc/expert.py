@@ -26,6 +26,7 @@ import os
 import numpy as np
 import warp as wp
 
+from kresl_warp.children import exit_with_parent
 from kresl_warp.config import RIDE_HEIGHT, STEP_HEIGHT, T_STANCE, TARGET_DISTANCE, CommandConfig
 from kresl_warp.config import gait as gait_params
 from kresl_warp.pipeline import CommandGait
@@ -77,7 +78,8 @@ class QPPool:
             os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
             os.environ.setdefault("OMP_NUM_THREADS", "1")
             ctx = mp.get_context("spawn")
-            self._pool = cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
+            self._pool = cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx,
+                                                initializer=exit_with_parent, initargs=(os.getpid(),))
 
     def __call__(self, pack: np.ndarray) -> np.ndarray:
         if self._pool is None or len(pack) < 2:
