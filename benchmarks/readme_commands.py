@@ -75,7 +75,7 @@ def has_gpu() -> bool:
         return False
 
 
-def run_block(script: str, cwd: Path, timeout: float, env: dict) -> dict:
+def run_command(script: str, cwd: Path, timeout: float, env: dict) -> dict:
     """``script`` under ``bash -e`` in ``cwd``: its exit code, wall time, whether it was stopped at
     ``timeout`` and its last output line."""
     t0 = time.time()
@@ -121,7 +121,7 @@ def main() -> int:
             elif any(u in cmd for u in unwritten):
                 res = {"skipped": "reads what a stopped command did not finish"}
             else:
-                res = run_block(cmd, args.clone, args.timeout, env)
+                res = run_command(cmd, args.clone, args.timeout, env)
                 if res["stopped"]:
                     unwritten += out_paths(cmd)
             res = {"block": i, "command": cmd, **res}

@@ -15,9 +15,11 @@ import time
 POLL_S = 1.0
 """How often a child looks for its parent [s]."""
 
-
 PARENT_ENV = "KRESL_PARENT_PID"
 """Environment variable through which a parent names itself to the children it starts."""
+
+_watching = False
+"""Whether this process already watches its parent."""
 
 
 def exit_with_parent(parent: int | None = None, poll_s: float = POLL_S) -> None:
@@ -38,6 +40,3 @@ def exit_with_parent(parent: int | None = None, poll_s: float = POLL_S) -> None:
         os._exit(1)
 
     threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
-
-
-_watching = False

@@ -178,7 +178,6 @@ def export_policy(actor, out_dir: Path) -> tuple[Path, Path]:
     return onnx_path, jit_path
 
 
-
 def average_policies(sources: list[str | os.PathLike], dst: str | os.PathLike,
                      weights: list[float] | None = None, meta: dict | None = None) -> Path:
     """Write the weighted average of several actors as one slim policy file, atomically: a "model
@@ -216,7 +215,8 @@ def average_policies(sources: list[str | os.PathLike], dst: str | os.PathLike,
     if norm + "_var" in avg:
         mean = avg[norm + "_mean"].double()
         var = sum(wi * (s[norm + "_var"].double() + (s[norm + "_mean"].double() - mean) ** 2) for wi, s in zip(w, states))
-        avg[norm + "_var"], avg[norm + "_std"] = var.float(), var.sqrt().float()
+        dtype = states[0][norm + "_var"].dtype
+        avg[norm + "_var"], avg[norm + "_std"] = var.to(dtype), var.sqrt().to(dtype)
     origin = {"averaged": [{"file": str(path), "weight": round(wi, 6), **_origin(ckpt, path)}
                            for wi, (ckpt, path) in zip(w, ckpts)]}
     return _write_policy(dst, cfg0, avg, {**origin, **(meta or {})})
