@@ -157,6 +157,21 @@ class CommandConfig:
 
 
 @dataclass
+class FootholdConfig:
+    """Velocity feedback on the kernel's swing footholds (``kernels/foothold.py``; a deviation,
+    off by default as in the paper): a swing foot lands ``gain * (|e| - deadband)`` further along
+    the hip-velocity error ``e`` (measured minus commanded), at most ``limit`` m, as the MPC
+    expert's Raibert rule does and the kernel, which sees only the command, cannot."""
+
+    gain: float = field(default=0.0, metadata={"ge": 0})
+    """Shift per unit velocity error [s]; the expert's rule is T_st / 2 + k = 0.13. 0: off."""
+    deadband: float = field(default=0.3, metadata={"ge": 0})
+    """Velocity error [m/s] left to the kernel (ordinary walking stays as trained)."""
+    limit: float = field(default=0.15, metadata={"gt": 0})
+    """Largest shift [m]."""
+
+
+@dataclass
 class LPFConfig:
     """Low-pass filter on the residual only: ``r_lpf = alpha r + (1 - alpha) r_lpf_prev``."""
 

@@ -46,10 +46,12 @@ from kresl_warp.config import NUM_JOINTS, RIDE_HEIGHT, STEP_HEIGHT, TARGET_DISTA
 from kresl_warp.errors import BadInput
 from kresl_warp.kernels import command as cmd_k
 from kresl_warp.kernels import gait as gait_k
+from kresl_warp.kernels.foothold import FootholdFeedback, foothold_feedback, foothold_reset
 from kresl_warp.kernels.ik import leg_ik
 from kresl_warp.kernels.lpf import lpf_reset, lpf_update
 from kresl_warp.kernels.mlp import denormalise_kernel, launch_dense, normalise_kernel
 from kresl_warp.kernels.targets import UNBOUNDED, plan_target_kernel, target_kernel
+from kresl_warp.kernels.state import make_struct
 from kresl_warp.sim import host_call
 
 _VARIANT_CODE = {"base": 0, "ind": 1, "ext": 2}
@@ -381,6 +383,9 @@ class Pipeline:
         action_scale, action_clip, lpf_alpha: residual ``r_lpf = LPF(clip(scale a))`` of the
             actions ``actions`` (num_envs, 12); the defaults (1, no clip, no filter) add
             ``actions`` as metres.
+        foothold_gain, foothold_deadband, foothold_limit: velocity feedback on the kernel's
+            swing footholds (``kernels/foothold.py``) [s], [m/s], [m]; gain 0 (the default, the
+            paper) leaves the kernel's targets as they are.
 
     Attributes (device arrays, leading dim num_envs): ``cg``; ``step_height``, ``ride_height``
     (N,); ``kernel_feet`` (N, 12) the kernel's foot targets; ``actions``, ``r_lpf`` (N, 12);
@@ -390,7 +395,8 @@ class Pipeline:
     def __init__(self, world, gait: GaitParams, model=None, *, seed: int = 0,
                  target_range: tuple[float, float] = TARGET_DISTANCE, command: CommandConfig | None = None,
                  draw_targets: bool = True, step_height: float = STEP_HEIGHT, ride_height: float = RIDE_HEIGHT,
-                 action_scale: float = 1.0, action_clip: float = UNBOUNDED, lpf_alpha: float = 1.0):
+                 action_scale: float = 1.0, action_clip: float = UNBOUNDED, lpf_alpha: float = 1.0,
+                 foothold_gain: float = 0.0, foothold_deadband: float = 0.0, foothold_limit: float = 0.15):
         n, d = world.num_envs, world.device
         self.world = world
         self.cg = CommandGait(world, gait, seed, target_range, command, draw_targets)
@@ -403,6 +409,16 @@ class Pipeline:
         self.feet = wp.zeros((n, NUM_JOINTS), dtype=float, device=d)
         self.unreachable = wp.zeros((n, 4), dtype=wp.int32, device=d)
         self.action_scale, self.action_clip, self.lpf_alpha = float(action_scale), float(action_clip), float(lpf_alpha)
+        self.foothold = None
+        self.prior_feet = self.kernel_feet
+        """What the residual is added to: the kernel's targets, shifted by the foothold feedback when on."""
+        if foothold_gain > 0.0:
+            self.foothold = make_struct(
+                FootholdFeedback, gain=float(foothold_gain), deadband=float(foothold_deadband),
+                limit=float(foothold_limit), offset=wp.zeros((n, NUM_JOINTS), dtype=float, device=d),
+                offset_liftoff=wp.zeros((n, NUM_JOINTS), dtype=float, device=d),
+                prev_swing=wp.zeros((n, 4), dtype=wp.int32, device=d))
+            self.prior_feet = wp.zeros((n, NUM_JOINTS), dtype=float, device=d)
 
     def head(self) -> None:
         """Command generator and gait (:meth:`CommandGait.launch`)."""
@@ -414,9 +430,15 @@ class Pipeline:
             self.kernel.launch(self.cg.command, self.cg.phase_norm, self.step_height, self.ride_height)
 
     def act(self) -> None:
-        """Residual (+ LPF) added to ``kernel_feet``, then IK into the World's PD targets."""
+        """Foothold feedback (when on), residual (+ LPF) added to the kernel's targets, then IK into
+        the World's PD targets."""
+        w = self.world
+        if self.foothold is not None:
+            wp.launch(foothold_feedback, dim=(w.num_envs, 4),
+                      inputs=[w.robot, self.cg.gait_state, self.cg.command, self.foothold, self.kernel_feet],
+                      outputs=[self.prior_feet], device=w.device)
         wp.launch(residual_feet_kernel, dim=(self.world.num_envs, 4),
-                  inputs=[self.actions, self.action_scale, self.action_clip, self.lpf_alpha, self.kernel_feet],
+                  inputs=[self.actions, self.action_scale, self.action_clip, self.lpf_alpha, self.prior_feet],
                   outputs=[self.r_lpf, self.feet, self.world.q_target, self.unreachable], device=self.world.device)
 
     def reset(self, mask) -> wp.array:
@@ -425,6 +447,8 @@ class Pipeline:
         m = self.cg.reset(mask)
         wp.launch(lpf_reset, dim=(self.world.num_envs, NUM_JOINTS), inputs=[m, self.r_lpf, 0.0],
                   device=self.world.device)
+        if self.foothold is not None:
+            wp.launch(foothold_reset, dim=(self.world.num_envs, 4), inputs=[m, self.foothold], device=self.world.device)
         return m
 
     def launch(self) -> None:

@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from kresl_warp.config import GAITS, RIDE_HEIGHT, SEED, STEP_HEIGHT, T_STANCE, TARGET_DISTANCE
-from kresl_warp.config import CommandConfig, LPFConfig, PDConfig, PushConfig, SimConfig
+from kresl_warp.config import CommandConfig, FootholdConfig, LPFConfig, PDConfig, PushConfig, SimConfig
 
 
 @dataclass
@@ -61,6 +61,7 @@ class ResidualEnvConfig:
     """Random horizontal pushes U[100, 350] N for 0.3 s every U[5, 8] s (on in training)."""
     command: CommandConfig = field(default_factory=CommandConfig)
     lpf: LPFConfig = field(default_factory=LPFConfig)
+    foothold: FootholdConfig = field(default_factory=FootholdConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
     fall: FallConfig = field(default_factory=FallConfig)
     gait: str = field(default="trot", metadata={"choices": tuple(GAITS)})
