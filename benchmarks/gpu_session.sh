@@ -22,8 +22,8 @@
 #                       count (TB_ENVS, default 4096), 2 min each: the multi-GPU scaling factor
 #   fits                waits for the collections, starts (background) fit-kernel base/ind/ext on the new data
 #   eval                the full protocol: every terrain x controller plus the push sweep, with the new agent
-#                       (EVAL_JOBS processes, default 4: on CUDA all courses share a world, kernel and kernel+agent
-#                       share one; so mpc and kernel(+agent) on the courses and in the push sweep; EVAL_TIMEOUT s)
+#                       (EVAL_JOBS processes, default 8: on CUDA the kernel and kernel+agent courses share a world,
+#                       the MPC has one per course; plus the push sweep's two worlds; EVAL_TIMEOUT s)
 #   evalagent           kernel+agent alone on every course and the push sweep, for each policy in EVAL_AGENTS
 #                       (EVAL_PARALLEL=1: side by side)
 #   evalsmoke           a short four-world check: SMOKE_TERRAINS (default stairs,seesaw) x all controllers, 4 episodes,
@@ -183,7 +183,7 @@ for stage in "$@"; do
     eval)
       log eval
       agent=${EVAL_AGENT:-/tmp/train4k/agent.pt}; [ -f $agent ] || agent=kresl_warp/pretrained/agent.pt
-      ( time timeout ${EVAL_TIMEOUT:-560} kresl eval --terrain all --pushes --device cuda:0 --agent $agent --workers ${EVAL_WORKERS:-15} --jobs ${EVAL_JOBS:-4} --push-stride ${PUSH_STRIDE:-5} \
+      ( time timeout ${EVAL_TIMEOUT:-560} kresl eval --terrain all --pushes --device cuda:0 --agent $agent --workers ${EVAL_WORKERS:-15} --jobs ${EVAL_JOBS:-8} --push-stride ${PUSH_STRIDE:-5} \
         --out /tmp/eval ) 2>&1 | grep -v "^Module" | tail -40 | tee "$OUT/eval.txt"
       tar czf "$OUT/eval.tgz" -C /tmp eval ;;
     evalagent)

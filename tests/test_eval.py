@@ -463,11 +463,14 @@ def test_units_are_the_worlds_of_a_run():
     from kresl_warp.evaluation.jobs import eval_units
 
     ctrls = ["mpc", "kernel", "kernel+agent"]
+    # together: the kernel controllers' courses in one world, the MPC's one world per course
     assert eval_units(["stairs", "flat"], ctrls, True, together=True) == [
-        ("stairs,flat", "mpc"), ("stairs,flat", "kernel,kernel+agent"), ("pushes", "mpc"),
+        ("stairs", "mpc"), ("flat", "mpc"), ("stairs,flat", "kernel,kernel+agent"), ("pushes", "mpc"),
         ("pushes", "kernel,kernel+agent")]
     assert eval_units(["stairs"], ["kernel+agent", "mpc"], False, together=False) == [
         ("stairs", "kernel+agent"), ("stairs", "mpc")]
+    assert eval_units(["stairs"], ["kernel+agent", "mpc"], False, together=False) == \
+        eval_units(["stairs"], ["kernel+agent", "mpc"], False, together=True)  # one course: the same
     assert len(eval_units(["stairs", "flat"], ctrls, True, together=False)) == 9
 
 

@@ -26,13 +26,22 @@ from kresl_warp.errors import BadInput
 
 def eval_units(names: list[str], ctrls: list[str], pushes: bool, together: bool) -> list[tuple[str, str]]:
     """The worlds of a run as (scope, controllers) pairs: scope a comma-separated list of terrains
-    (all of them in one world with ``together``, else one each) or ``"pushes"``; controllers
-    comma-separated (:func:`~kresl_warp.evaluation.runners.world_groups`)."""
+    or ``"pushes"``; controllers comma-separated (:func:`~kresl_warp.evaluation.runners.world_groups`).
+    Without ``together`` every terrain is its own world. With it the kernel controllers' courses
+    share one world (launch-bound on a GPU), while the MPC keeps one world per course: its control
+    step is serial in one process (the condensing of every env's MPC, the QPs sent out and
+    gathered), so the courses together in one process ran at 32 control steps/s on an H200 with 2
+    of 16 cores busy (docs/gpu.md), and one process per course runs those serial parts side by side.
+    The results are the same either way (a robot walks its course alike in both worlds)."""
     from kresl_warp.evaluation.runners import world_groups
 
-    scopes = ([",".join(names)] if together else list(names)) if names else []
-    scopes += ["pushes"] if pushes else []
-    return [(sc, ",".join(g)) for sc in scopes for g in world_groups(ctrls, together)]
+    units = []
+    for g in world_groups(ctrls, together):
+        scopes = ([",".join(names)] if together and g != ["mpc"] else list(names)) if names else []
+        units += [(sc, ",".join(g)) for sc in scopes]
+    if pushes:
+        units += [("pushes", ",".join(g)) for g in world_groups(ctrls, together)]
+    return units
 
 
 QPS_PER_TASK = 4
