@@ -25,8 +25,8 @@ from kresl_warp.kernels.state import RobotView
 
 @wp.struct
 class FootholdFeedback:
-    """Gains and per-leg state of :data:`foothold_feedback` (build with
-    :meth:`kresl_warp.pipeline.Pipeline`'s ``foothold_gain``)."""
+    """Gains (a :class:`~kresl_warp.config.FootholdConfig`) and per-leg state of
+    :data:`foothold_feedback`; :class:`~kresl_warp.pipeline.Pipeline` builds it."""
 
     gain: float
     """Foothold shift per unit hip-velocity error [s] (the expert's ``T_st / 2 + k``: 0.13)."""

@@ -42,7 +42,7 @@ import functools
 import numpy as np
 import warp as wp
 
-from kresl_warp.config import NUM_JOINTS, RIDE_HEIGHT, STEP_HEIGHT, TARGET_DISTANCE, CommandConfig, GaitParams
+from kresl_warp.config import NUM_JOINTS, RIDE_HEIGHT, STEP_HEIGHT, TARGET_DISTANCE, CommandConfig, FootholdConfig, GaitParams
 from kresl_warp.errors import BadInput
 from kresl_warp.kernels import command as cmd_k
 from kresl_warp.kernels import gait as gait_k
@@ -383,9 +383,8 @@ class Pipeline:
         action_scale, action_clip, lpf_alpha: residual ``r_lpf = LPF(clip(scale a))`` of the
             actions ``actions`` (num_envs, 12); the defaults (1, no clip, no filter) add
             ``actions`` as metres.
-        foothold_gain, foothold_deadband, foothold_limit: velocity feedback on the kernel's
-            swing footholds (``kernels/foothold.py``) [s], [m/s], [m]; gain 0 (the default, the
-            paper) leaves the kernel's targets as they are.
+        foothold: velocity feedback on the kernel's swing footholds (``kernels/foothold.py``);
+            ``None`` or gain 0 (the paper) leaves the kernel's targets as they are.
 
     Attributes (device arrays, leading dim num_envs): ``cg``; ``step_height``, ``ride_height``
     (N,); ``kernel_feet`` (N, 12) the kernel's foot targets; ``actions``, ``r_lpf`` (N, 12);
@@ -396,7 +395,7 @@ class Pipeline:
                  target_range: tuple[float, float] = TARGET_DISTANCE, command: CommandConfig | None = None,
                  draw_targets: bool = True, step_height: float = STEP_HEIGHT, ride_height: float = RIDE_HEIGHT,
                  action_scale: float = 1.0, action_clip: float = UNBOUNDED, lpf_alpha: float = 1.0,
-                 foothold_gain: float = 0.0, foothold_deadband: float = 0.0, foothold_limit: float = 0.15):
+                 foothold: FootholdConfig | None = None):
         n, d = world.num_envs, world.device
         self.world = world
         self.cg = CommandGait(world, gait, seed, target_range, command, draw_targets)
@@ -412,10 +411,10 @@ class Pipeline:
         self.foothold = None
         self.prior_feet = self.kernel_feet
         """What the residual is added to: the kernel's targets, shifted by the foothold feedback when on."""
-        if foothold_gain > 0.0:
+        if foothold is not None and foothold.gain > 0.0:
             self.foothold = make_struct(
-                FootholdFeedback, gain=float(foothold_gain), deadband=float(foothold_deadband),
-                limit=float(foothold_limit), offset=wp.zeros((n, NUM_JOINTS), dtype=float, device=d),
+                FootholdFeedback, gain=float(foothold.gain), deadband=float(foothold.deadband),
+                limit=float(foothold.limit), offset=wp.zeros((n, NUM_JOINTS), dtype=float, device=d),
                 offset_liftoff=wp.zeros((n, NUM_JOINTS), dtype=float, device=d),
                 prev_swing=wp.zeros((n, 4), dtype=wp.int32, device=d))
             self.prior_feet = wp.zeros((n, NUM_JOINTS), dtype=float, device=d)

@@ -133,8 +133,7 @@ class ResidualEnv(VecEnv):
             self.world, gait(cfg.gait, t_stance=cfg.t_stance), self.prior, seed=cfg.seed + 2,
             target_range=cfg.target_distance, command=cfg.command, draw_targets=False, step_height=cfg.step_height,
             ride_height=cfg.ride_height, action_scale=cfg.action_scale, action_clip=cfg.action_clip,
-            lpf_alpha=cfg.lpf.alpha, foothold_gain=cfg.foothold.gain, foothold_deadband=cfg.foothold.deadband,
-            foothold_limit=cfg.foothold.limit)
+            lpf_alpha=cfg.lpf.alpha, foothold=cfg.foothold)
         self.cg = pipe.cg
         self.actions = pipe.actions
         """Policy actions of this step. Shape: (num_envs, 12)."""
