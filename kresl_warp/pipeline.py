@@ -341,7 +341,8 @@ def residual_feet_kernel(
         scale: residual per unit action [m].
         clip: residual bound [m].
         alpha: low-pass coefficient.
-        prior_feet: the frozen kernel's trunk-frame foot targets [m]. Shape: (num_envs, 12)
+        prior_feet: the frozen kernel's trunk-frame foot targets [m] (shifted by the foothold
+            feedback when it is on). Shape: (num_envs, 12)
         r_lpf: in/out filtered residual [m]. Shape: (num_envs, 12)
         feet: out, final foot targets [m]. Shape: (num_envs, 12)
         q_target: out, PD joint targets [rad]. Shape: (num_envs, 12)
@@ -436,9 +437,9 @@ class Pipeline:
             wp.launch(foothold_feedback, dim=(w.num_envs, 4),
                       inputs=[w.robot, self.cg.gait_state, self.cg.command, self.foothold, self.kernel_feet],
                       outputs=[self.prior_feet], device=w.device)
-        wp.launch(residual_feet_kernel, dim=(self.world.num_envs, 4),
+        wp.launch(residual_feet_kernel, dim=(w.num_envs, 4),
                   inputs=[self.actions, self.action_scale, self.action_clip, self.lpf_alpha, self.prior_feet],
-                  outputs=[self.r_lpf, self.feet, self.world.q_target, self.unreachable], device=self.world.device)
+                  outputs=[self.r_lpf, self.feet, w.q_target, self.unreachable], device=w.device)
 
     def reset(self, mask) -> wp.array:
         """Masked envs: gait clock, chased command and the residual filter back to zero; returns
