@@ -198,6 +198,12 @@ def quat_yaw(q: wp.quat) -> float:
 
 
 @wp.func
+def yaw_frame(q: wp.quat) -> wp.quat:
+    """The heading-only rotation of ``q`` (its yaw about world z, no roll or pitch)."""
+    return wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), quat_yaw(q))
+
+
+@wp.func
 def rate_limit(current: float, desired: float, max_delta: float) -> float:
     """Move ``current`` toward ``desired`` by at most ``max_delta`` (onto it when in reach)."""
     diff = desired - current

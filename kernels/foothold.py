@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from kresl_warp.kernels.command import quat_yaw
+from kresl_warp.kernels.command import yaw_frame
 from kresl_warp.kernels.gait import GaitState
 from kresl_warp.kernels.ik import hip_offset
 from kresl_warp.kernels.state import RobotView
@@ -64,7 +64,7 @@ def foothold_feedback(
     i, leg = wp.tid()
     j = 3 * leg
     q = wp.transform_get_rotation(robot.root_tf[i])
-    qy = wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), quat_yaw(q))
+    qy = yaw_frame(q)
     q_rp = wp.quat_inverse(qy) * q  # trunk axes -> yaw-aligned axes
     swing = gait.swing[i, leg]
     if swing != 0:

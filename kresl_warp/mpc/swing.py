@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from kresl_warp.kernels.command import quat_yaw
+from kresl_warp.kernels.command import quat_yaw, yaw_frame
 from kresl_warp.kernels.gait import GaitState, gait_leg_phase, gait_step_period
 from kresl_warp.kernels.ik import ABD_OFFSET, hip_offset, leg_fk, leg_ik, leg_jacobian, leg_side
 from kresl_warp.kernels.state import PDTargets, RobotView
@@ -74,11 +74,6 @@ def roll_pitch(q: wp.quat) -> wp.vec2:
     roll = wp.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
     pitch = wp.asin(wp.clamp(2.0 * (w * y - z * x), -1.0, 1.0))
     return wp.vec2(roll, pitch)
-
-
-@wp.func
-def yaw_frame(q: wp.quat) -> wp.quat:
-    return wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), quat_yaw(q))
 
 
 @wp.func
